@@ -1,0 +1,1 @@
+"""Capture backends: depth cameras (RealSense, OAK, sim) and US frame grabbers (UVC, sim)."""

@@ -1,0 +1,148 @@
+"""The `uscal` command line: run, sim, watch, solve, bench."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import sys
+from pathlib import Path
+
+from uscal.daemon import __version__
+from uscal.daemon.config import Config, ConfigError, load_config, sim_config
+
+log = logging.getLogger("uscal")
+
+
+def _setup_logging(verbose: bool) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
+        datefmt="%H:%M:%S",
+        stream=sys.stderr,
+    )
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uscal", description="US probe calibration appliance")
+    p.add_argument("--version", action="version", version=f"uscal {__version__}")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run the daemon on the rig's hardware")
+    run.add_argument("--config", required=True, type=Path, help="TOML config file")
+
+    sim = sub.add_parser("sim", help="run the daemon on the simulated rig, through a calibration")
+    sim.add_argument("--config", type=Path, help="TOML config (backends are replaced by the sim)")
+    sim.add_argument("--points", type=int, default=10, help="pairs to capture (default 10)")
+    sim.add_argument("--seed", type=int, help="world seed (default: the config's [sim] seed)")
+    sim.add_argument("--listen", action="append", help="Zenoh listen endpoint (repeatable; "
+                     "default tcp/127.0.0.1:7447)")
+    sim.add_argument("--rig-id", help="rig id (default: the config's)")
+    sim.add_argument("--state-dir", type=Path, help="keep the database here (default: temporary)")
+    sim.add_argument("--serve", action="store_true", help="keep serving after publishing")
+    sim.add_argument("--json", action="store_true", help="print the result as one JSON line")
+
+    watch = sub.add_parser("watch", help="a robot arm's view: print each published calibration")
+    watch.add_argument("--connect", action="append", default=None,
+                       help="Zenoh endpoint of the daemon (default tcp/127.0.0.1:7447)")
+    watch.add_argument("--rig-id", default="rig-01")
+    watch.add_argument("--count", type=int, default=0, help="exit after N calibrations (0: never)")
+    watch.add_argument("--timeout", type=float, default=0.0, help="give up after S seconds (0: never)")
+
+    solve = sub.add_parser("solve", help="solve a calibration offline from PAIRS.csv")
+    solve.add_argument("pairs", type=Path, help="CSV with header u,v,x,y,z (px, mm)")
+    group = solve.add_mutually_exclusive_group(required=True)
+    group.add_argument("--camera-from-probe", metavar="TX,TY,TZ",
+                       help="translation of T_camera_from_probe in mm")
+    group.add_argument("--camera-from-probe-file", type=Path, metavar="FILE",
+                       help="full 4x4 T_camera_from_probe, 4 rows of 4 numbers")
+    solve.add_argument("--model", default="auto", choices=("affine", "similarity", "anisotropic", "auto"))
+    solve.add_argument("--bootstrap", type=int, default=200, help="bootstrap rounds (0: none)")
+    solve.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+    bench = sub.add_parser("bench", help="benchmarks; results go to a file")
+    bench.add_argument("what", choices=("solve",))
+    bench.add_argument("--out", type=Path, default=Path("bench-results"), help="output folder")
+    return p
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
+    from uscal.daemon.calibration import SolveInputError, solve
+    from uscal.daemon.pairs_csv import parse_translation, read_matrix, read_pairs
+    from uscal.daemon.solve_report import report
+
+    try:
+        p_image, p_camera = read_pairs(args.pairs)
+        if args.camera_from_probe is not None:
+            T = parse_translation(args.camera_from_probe)
+        else:
+            T = read_matrix(args.camera_from_probe_file)
+        cal = solve(p_image, p_camera, T, args.model, bootstrap=args.bootstrap)
+    except SolveInputError as exc:
+        print(f"uscal solve: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(cal.to_dict()) if args.json else report(cal))
+    return 0
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from uscal.daemon.runner import run_sim
+
+    base = load_config(args.config) if args.config else Config()
+    config = sim_config(base)
+    if args.seed is not None:
+        config = config.replace("sim", seed=args.seed)
+    config = config.replace("zenoh", listen=args.listen or ["tcp/127.0.0.1:7447"])
+    if args.rig_id:
+        config = config.replace("rig", id=args.rig_id)
+    if args.points < 3:
+        raise ConfigError(f"--points {args.points}: at least 3 pairs are needed")
+    config = config.replace("session", points=args.points,
+                            min_points=min(config.session.min_points, args.points))
+    return asyncio.run(run_sim(config, args.points, args.serve, args.state_dir, args.json))
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from uscal.daemon.runner import run_hardware
+
+    return asyncio.run(run_hardware(load_config(args.config)))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    _setup_logging(args.verbose)
+    try:
+        if args.command == "solve":
+            return _cmd_solve(args)
+        if args.command == "sim":
+            return _cmd_sim(args)
+        if args.command == "run":
+            return _cmd_run(args)
+        if args.command == "watch":
+            from uscal.daemon.watch import watch
+
+            return watch(args.connect or ["tcp/127.0.0.1:7447"], args.rig_id, args.count, args.timeout)
+        if args.command == "bench":
+            from uscal.daemon.bench import bench_solve
+
+            print(bench_solve(args.out))
+            return 0
+    except ConfigError as exc:
+        print(f"uscal: config error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        from uscal.daemon.capture.frames import CaptureError
+        from uscal.daemon.geometry import GeometryError
+        from uscal.daemon.store import StoreError
+
+        if isinstance(exc, CaptureError | GeometryError | StoreError):
+            print(f"uscal: {exc}", file=sys.stderr)
+            return 3
+        raise
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

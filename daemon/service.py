@@ -1,0 +1,432 @@
+"""The daemon: one asyncio loop that owns all state and sequences a calibration.
+
+MCU events arrive from the link; captures run the camera and the US grabber in worker
+threads; pairs are committed to SQLite before they are acknowledged; the solve runs in a
+worker thread; the result is published or refused against the configured limits.
+
+States: idle -> collecting -> solving -> published | rejected, and fault while a device
+the next step needs is missing. A rejected solve returns to collecting with the outlier
+points dropped, so the operator can retake exactly those.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uscal.daemon import __version__
+from uscal.daemon.calibration import Calibration, SolveInputError, solve
+from uscal.daemon.calibration.limits import quality_problems
+from uscal.daemon.calibration.solve import image_spread
+from uscal.daemon.capture.frames import CaptureError, DepthColourFrame
+from uscal.daemon.config import Config
+from uscal.daemon.geometry import GeometryError, RigGeometry
+from uscal.daemon.payload import STATUS_SCHEMA, calibration_payload, event, new_calibration_id
+from uscal.daemon.publish import Publisher
+from uscal.daemon.store import Store, StoreError
+from uscal.daemon.vision.marker import MarkerError, locate
+from uscal.firmware_bridge.firmware import messages as m
+from uscal.firmware_bridge.link import LinkState, McuEvent, McuLink
+from uscal.firmware_bridge.protocol import Message
+from uscal.models.needle import classical
+
+log = logging.getLogger("uscal.daemon")
+
+
+class State(StrEnum):
+    IDLE = "idle"
+    COLLECTING = "collecting"
+    CAPTURING = "capturing"
+    SOLVING = "solving"
+    PUBLISHED = "published"
+    REJECTED = "rejected"
+    FAULT = "fault"
+
+
+class DepthCamera(Protocol):
+    def grab(self, count: int) -> list[DepthColourFrame]: ...
+    def get_status(self) -> dict[str, object]: ...
+
+
+class UltrasoundSource(Protocol):
+    def grab(self, count: int) -> list[NDArray[np.uint8]]: ...
+    def get_status(self) -> dict[str, object]: ...
+
+
+class Rejection(Exception):
+    """A capture step failed; the message tells the operator what to do."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass
+class SessionState:
+    id: int
+    holes: tuple[int, int]
+    target: int
+    pair_ids: list[int] = field(default_factory=list)
+
+
+class Daemon:
+    def __init__(
+        self, config: Config, geometry: RigGeometry, camera: DepthCamera,
+        ultrasound: UltrasoundSource, store: Store, publisher: Publisher,
+        extent: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        self.config = config
+        self.geometry = geometry
+        self.camera = camera
+        self.ultrasound = ultrasound
+        self.store = store
+        self.publisher = publisher
+        self.extent = extent
+        self.link = McuLink(
+            config.mcu.port, self._on_mcu_event, config.mcu.baud, config.mcu.heartbeat_timeout_s
+        )
+        self.state = State.IDLE
+        self.session: SessionState | None = None
+        self.holes: tuple[int, int] | None = None
+        self.level: int | None = None
+        self.last_message = "starting"
+        self.last_calibration: dict[str, Any] | None = store.current()
+        self.published = asyncio.Event()
+        self._level_changed = asyncio.Event()
+        self.pump_fault: str | None = None
+        self._busy = False
+        self._tasks: set[asyncio.Task[None]] = set()
+        self.started = time.time()
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event) -> None:
+        self.publisher.open()
+        if self.last_calibration is not None:
+            self.publisher.set_current(self.last_calibration, announce=True)
+        self._resume_interrupted()
+        link_task = asyncio.create_task(self.link.run(), name="mcu-link")
+        status_task = asyncio.create_task(self._status_loop(), name="status")
+        log.info("uscal %s up: rig %s, state %s", __version__, self.config.rig.id, self.state)
+        try:
+            await stop.wait()
+        finally:
+            for task in (link_task, status_task, *self._tasks):
+                task.cancel()
+            for task in (link_task, status_task, *self._tasks):
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+            self.publisher.close()
+
+    def _resume_interrupted(self) -> None:
+        for sid, cam_hole, probe_hole, target in self.store.open_sessions():
+            pairs = self.store.pairs(sid)
+            self.session = SessionState(sid, (cam_hole, probe_hole), target, [p.id for p in pairs])
+            self.state = State.COLLECTING
+            self._say("resumed", f"resumed session {sid} with {len(pairs)}/{target} pairs "
+                      "(capture to go on, abort to drop it)")
+
+    # -- status ----------------------------------------------------------------------------
+    def get_status(self) -> dict[str, Any]:
+        s = self.session
+        return {
+            "schema": STATUS_SCHEMA,
+            "rig_id": self.config.rig.id,
+            "state": str(self.state),
+            "progress": None if s is None else {"pairs": len(s.pair_ids), "target": s.target},
+            "message": self.last_message,
+            "current_calibration": None if self.last_calibration is None else self.last_calibration["id"],
+            "holes": None if self.holes is None else {"camera": self.holes[0], "probe": self.holes[1]},
+            "water": None if self.level is None else m.LEVEL_NAMES[self.level],
+            "hardware": {
+                "mcu": self.link.get_status(),
+                "camera": self.camera.get_status(),
+                "ultrasound": self.ultrasound.get_status(),
+                "zenoh": self.publisher.get_status(),
+            },
+            "uptime_s": time.time() - self.started,
+            "version": __version__,
+        }
+
+    async def _status_loop(self) -> None:
+        while True:
+            self.publisher.status(self.get_status())
+            await asyncio.sleep(self.config.zenoh.status_period_s)
+
+    def _say(self, kind: str, message: str, **fields: Any) -> None:
+        self.last_message = message
+        (log.warning if kind in ("rejected", "fault") else log.info)("%s: %s", kind, message)
+        self.publisher.event(event(kind, message, state=str(self.state), **fields))
+
+    # -- MCU events ------------------------------------------------------------------------
+    def _on_mcu_event(self, ev: McuEvent) -> None:
+        if isinstance(ev, LinkState):
+            if ev.up:
+                self._spawn(self.link.command(m.REQUEST_STATE))
+                self._spawn(self._led(m.LED_IDLE))
+                if self.state == State.FAULT:
+                    self.state = State.COLLECTING if self.session else State.IDLE
+                self._say("mcu", f"rig board connected ({ev.reason})")
+            else:
+                self._say("fault", f"rig board lost: {ev.reason}")
+            return
+        assert isinstance(ev, Message)
+        if ev.type == m.BRACKET:
+            self._on_holes((ev.fields[0], ev.fields[1]))
+        elif ev.type == m.LEVEL:
+            self.level = ev.fields[0]
+            self._level_changed.set()
+        elif ev.type == m.BUTTON:
+            self._on_button(ev.fields[0], ev.fields[1])
+        elif ev.type == m.PUMP_STATE and ev.fields[1] in (
+            m.PUMP_REASON_HOST_SILENT, m.PUMP_REASON_TIMEOUT
+        ):
+            self.pump_fault = m.PUMP_REASON_NAMES[ev.fields[1]]
+            self._level_changed.set()
+            self._say("fault", f"the MCU stopped the pump ({self.pump_fault})")
+
+    def _on_holes(self, holes: tuple[int, int]) -> None:
+        old, self.holes = self.holes, holes
+        if self.session is not None and holes != self.session.holes:
+            self._say(
+                "rejected",
+                f"bracket moved from holes {self.session.holes} to {holes}: the session's "
+                "points were taken under another transform; move it back or abort",
+            )
+        elif old != holes:
+            log.info("bracket holes: camera %d, probe %d", *holes)
+
+    def _on_button(self, button: int, press: int) -> None:
+        name = m.BUTTON_NAMES[button] if button < len(m.BUTTON_NAMES) else str(button)
+        log.info("button %s (%s press)", name, m.PRESS_NAMES.get(press, press))
+        if button == m.BUTTON_ABORT or press == m.PRESS_VERY_LONG:
+            self.abort("aborted by the operator")
+        elif press == m.PRESS_LONG:
+            self._spawn(self.finish())
+        elif button == m.BUTTON_CALIBRATE:
+            self.start_session()
+        elif button == m.BUTTON_CAPTURE:
+            self._spawn(self.capture())
+
+    def _spawn(self, coro: Any) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _led(self, pattern: int) -> None:
+        await self.link.command(m.LED, pattern)
+
+    # -- session ---------------------------------------------------------------------------
+    def _refuse(self, message: str) -> bool:
+        self._say("rejected", message)
+        self._spawn(self._led(m.LED_ERROR))
+        return False
+
+    def start_session(self) -> bool:
+        if self.session is not None:
+            return self._refuse(f"a session is already open ({len(self.session.pair_ids)} "
+                                "pairs): capture, finish with a long press, or abort")
+        if self.holes is None or m.HOLE_NONE in self.holes:
+            return self._refuse("bracket holes unknown: seat both brackets in a hole")
+        try:
+            self.geometry.T_camera_from_probe(*self.holes)
+        except GeometryError as exc:
+            return self._refuse(str(exc))
+        target = self.config.session.points
+        try:
+            sid = self.store.open_session(self.holes[0], self.holes[1], target)
+        except StoreError as exc:
+            self.state = State.FAULT
+            self._say("fault", f"{exc}: new sessions refused")
+            return False
+        self.session = SessionState(sid, self.holes, target)
+        self.state = State.COLLECTING
+        self._spawn(self._led(m.LED_OK))
+        self._say("session", f"session {sid} started: collecting 0/{target}")
+        return True
+
+    def abort(self, reason: str) -> None:
+        if self.session is None:
+            return
+        self.store.close_session(self.session.id, "aborted", reason)
+        self._say("aborted", f"session {self.session.id} aborted: {reason}")
+        self.session = None
+        self.state = State.IDLE
+        self._spawn(self._led(m.LED_IDLE))
+
+    async def _set_pump_and_wait(self, cmd: int, level: int, timeout: float, what: str) -> None:
+        if self.level == level:
+            return
+        self.pump_fault = None
+        if not await self.link.command(m.PUMP, cmd):
+            raise Rejection("mcu", f"the rig board did not acknowledge the {what} command: "
+                            "check the MCU link (hw)")
+        deadline = time.monotonic() + timeout
+        while self.level != level:
+            self._level_changed.clear()
+            if self.pump_fault is not None:
+                raise Rejection("water", f"the MCU stopped the pump ({self.pump_fault}) before "
+                                f"the sink could {what}: check the pump and level sensor")
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                await self.link.command(m.PUMP, m.PUMP_STOP)
+                raise Rejection("water", f"the sink did not {what} within {timeout:.0f} s: "
+                                "check the pump, hoses and level sensor")
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._level_changed.wait(), remaining)
+
+    async def capture(self) -> None:
+        s = self.session
+        if s is None:
+            self._say("rejected", "no session open: press CALIBRATE first")
+            return
+        if self._busy:
+            self._say("rejected", "a capture is already running: wait for the LED")
+            return
+        if self.holes != s.holes:
+            self._say("rejected", f"bracket in holes {self.holes}, session taken at {s.holes}: "
+                      "move it back or abort")
+            await self._led(m.LED_ERROR)
+            return
+        self._busy = True
+        self.state = State.CAPTURING
+        await self._led(m.LED_BUSY)
+        try:
+            pid, p_image, p_camera = await self._capture_pair(s)
+        except Rejection as exc:
+            self.state = State.COLLECTING
+            self._say("rejected", str(exc), code=exc.code)
+            await self._led(m.LED_ERROR)
+            return
+        finally:
+            self._busy = False
+        s.pair_ids.append(pid)
+        self.state = State.COLLECTING
+        self._say("captured", f"pair {len(s.pair_ids)}/{s.target} stored: image "
+                  f"({p_image[0]:.1f}, {p_image[1]:.1f}) px, camera "
+                  f"({p_camera[0]:.1f}, {p_camera[1]:.1f}, {p_camera[2]:.1f}) mm",
+                  pair_id=pid)
+        await self._led(m.LED_OK)
+        if len(s.pair_ids) >= s.target:
+            await self.finish()
+
+    async def _capture_pair(self, s: SessionState) -> tuple[int, tuple[float, float], tuple[float, float, float]]:
+        cfg = self.config
+        await self._set_pump_and_wait(m.PUMP_DRAIN, m.LEVEL_DRY, cfg.session.drain_timeout_s, "drain")
+        if self.level != m.LEVEL_DRY:
+            raise Rejection("water", "water in the sink: drain it before the camera capture")
+        try:
+            frames = await asyncio.to_thread(self.camera.grab, cfg.camera.frames)
+            fix = locate(frames, cfg.marker)
+        except MarkerError as exc:
+            raise Rejection(exc.code, str(exc)) from exc
+        except CaptureError as exc:
+            raise Rejection("camera", str(exc)) from exc
+        await self._set_pump_and_wait(m.PUMP_FILL, m.LEVEL_FULL, cfg.session.fill_timeout_s, "fill")
+        try:
+            grabbed = await asyncio.to_thread(self.ultrasound.grab, cfg.ultrasound.frames)
+        except CaptureError as exc:
+            raise Rejection("ultrasound", str(exc)) from exc
+        image = crop_average(grabbed, cfg.ultrasound.crop)
+        tip = await asyncio.to_thread(classical.find_tip, image, cfg.ultrasound.insertion)
+        if not tip.found or tip.tip is None:
+            raise Rejection("no_needle", f"needle not found in the US image: {tip.reason}")
+        ou, ov = cfg.ultrasound.origin_px
+        p_image = (tip.tip[0] - ou, tip.tip[1] - ov)
+        p_camera = (float(fix.p_camera[0]), float(fix.p_camera[1]), float(fix.p_camera[2]))
+        self._check_new_point(s, p_image, p_camera)
+        detail = {"marker_px": fix.pixel, "depth_pixels": fix.depth_pixels,
+                  "marker_spread_mm": fix.spread_mm, "tip_confidence": tip.confidence,
+                  "direction": tip.direction}
+        try:
+            pid = self.store.add_pair(s.id, p_image, p_camera, detail)
+        except StoreError as exc:
+            raise Rejection("store", f"{exc}: the pair was not stored") from exc
+        return pid, p_image, p_camera
+
+    def _check_new_point(self, s: SessionState, p_image: tuple[float, float],
+                         p_camera: tuple[float, float, float]) -> None:
+        pairs = self.store.pairs(s.id)
+        if not pairs:
+            return
+        cams = np.array([[p.x, p.y, p.z] for p in pairs])
+        nearest = float(np.linalg.norm(cams - np.array(p_camera), axis=1).min())
+        if nearest < self.config.session.duplicate_mm:
+            raise Rejection("duplicate", f"needle tip only {nearest:.1f} mm from a stored point: "
+                            "move the needle to a new position")
+        if len(pairs) >= 2:
+            imgs = np.array([[p.u, p.v] for p in pairs] + [list(p_image)])
+            spread, _ = image_spread(imgs)
+            if spread < self.config.quality.min_spread:
+                raise Rejection("collinear", "the point lies on a line with the others: "
+                                "move the needle off that line (another angle)")
+
+    async def finish(self) -> None:
+        s = self.session
+        if s is None:
+            self._say("rejected", "no session open")
+            return
+        if len(s.pair_ids) < self.config.session.min_points:
+            self._say("rejected", f"{len(s.pair_ids)} pairs, need at least "
+                      f"{self.config.session.min_points} to solve: capture more")
+            return
+        self.state = State.SOLVING
+        pairs = self.store.pairs(s.id)
+        T_cp = self.geometry.T_camera_from_probe(*s.holes)
+        q = self.config.quality
+        try:
+            cal: Calibration = await asyncio.to_thread(
+                solve, [[p.u, p.v] for p in pairs], [[p.x, p.y, p.z] for p in pairs], T_cp,
+                q.model, bootstrap=q.bootstrap, extent=self.extent,
+            )
+        except SolveInputError as exc:
+            self.state = State.COLLECTING
+            self._say("rejected", f"cannot solve: {exc}")
+            await self._led(m.LED_ERROR)
+            return
+        problems = quality_problems(cal, q)
+        if problems:
+            self.state = State.COLLECTING
+            drop = [pairs[i].id for i in cal.outliers]
+            self.store.discard_pairs(drop)
+            s.pair_ids = [pid for pid in s.pair_ids if pid not in drop]
+            self._say("rejected", "calibration refused: " + "; ".join(problems),
+                      retake=cal.outliers, tre_mm=cal.tre_mm)
+            await self._led(m.LED_ERROR)
+            return
+        cal_id = new_calibration_id()
+        payload = calibration_payload(cal, cal_id, self.config.rig.id, s.holes, "classical",
+                                      [p.id for p in pairs])
+        try:
+            self.store.add_calibration(cal_id, s.id, payload)
+        except StoreError as exc:
+            self.state = State.FAULT
+            self._say("fault", f"{exc}: calibration not published")
+            return
+        self.store.close_session(s.id, "published", cal_id)
+        self.session = None
+        self.last_calibration = payload
+        self.publisher.set_current(payload)
+        self.state = State.PUBLISHED
+        self._say("published", f"calibration {cal_id} published: {cal.model}, TRE "
+                  f"{cal.tre_mm:.2f} mm, leave-one-out TRE {cal.loo_tre_mm or 0:.2f} mm",
+                  calibration=cal_id)
+        await self._led(m.LED_DONE)
+        self.published.set()
+        self.state = State.IDLE
+
+
+def crop_average(frames: list[NDArray[np.uint8]], crop: list[int]) -> NDArray[np.uint8]:
+    """Average grabbed frames and cut out the configured image region (x, y, w, h)."""
+    stack = np.mean([f.astype(np.float32) for f in frames], axis=0)
+    x, y, w, h = crop
+    if w > 0 and h > 0:
+        stack = stack[y : y + h, x : x + w]
+    return np.clip(np.rint(stack), 0, 255).astype(np.uint8)

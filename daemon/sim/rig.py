@@ -1,0 +1,103 @@
+"""The whole rig in simulation: world, sink, MCU on a pty, camera, US, and an operator.
+
+The operator behaves like a person at the rig: sets the needle, presses a button on the
+simulated board, and watches the board's status LED to know when to go on.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+from uscal.daemon.config import Config
+from uscal.daemon.sim.camera import SimCamera
+from uscal.daemon.sim.ultrasound import SimUltrasound
+from uscal.daemon.sim.world import SimWorld, make_world
+from uscal.firmware_bridge.firmware import messages as m
+from uscal.firmware_bridge.sim.mcu import SimMcu
+from uscal.firmware_bridge.sim.physics import Sink
+
+log = logging.getLogger("uscal.sim")
+
+
+@dataclass
+class SimRig:
+    world: SimWorld
+    sink: Sink
+    mcu: SimMcu
+    camera: SimCamera
+    ultrasound: SimUltrasound
+
+    def stop(self) -> None:
+        self.mcu.stop()
+
+
+def build_rig(config: Config, state_dir: Path, points: int) -> tuple[SimRig, Config]:
+    """Start the simulated devices; returns them and the config that points the daemon at them."""
+    seed = config.sim.seed
+    world = make_world(seed, points=max(points * 3, 30))
+    world.marker_radius_mm = config.marker.radius_mm
+    sink = Sink(config.sim.pump_s)
+    mcu = SimMcu(state_dir / "mcu-tty", sink, world.holes).start()
+    rig = SimRig(
+        world=world,
+        sink=sink,
+        mcu=mcu,
+        camera=SimCamera(world, sink, config.sim.depth_noise_mm, seed=seed + 1),
+        ultrasound=SimUltrasound(world, sink, config.sim.tip_blur_px, seed=seed + 2),
+    )
+    x, y, w, h = world.crop
+    config = dataclasses.replace(
+        config,
+        mcu=dataclasses.replace(config.mcu, port=str(mcu.port_path)),
+        ultrasound=dataclasses.replace(
+            config.ultrasound, crop=[x, y, w, h], origin_px=list(world.origin_px),
+            insertion="left",
+        ),
+    )
+    return rig, config
+
+
+async def _next_led(rig: SimRig, since: int, timeout: float, ignore: tuple[int, ...]) -> int | None:
+    """The first LED pattern set after history index `since` that is not in `ignore`."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
+    while loop.time() < deadline:
+        outcome = [p for p in rig.mcu.hal.led_history[since:] if p not in ignore]
+        if outcome:
+            return outcome[0]
+        await asyncio.sleep(0.02)
+    return None
+
+
+async def operate(rig: SimRig, points: int, timeout_per_step: float = 30.0) -> bool:
+    """Run one calibration as an operator: CALIBRATE, then CAPTURE until it is published.
+
+    The operator knows only what the LED says: ok (pair stored), error (rejected: move on
+    to the next needle position), done (published). Once `points` pairs are in, each new
+    pair may end in a solve, so the operator watches for its outcome. True when published.
+    """
+    before = len(rig.mcu.hal.led_history)
+    rig.mcu.press(m.BUTTON_CALIBRATE, 0.08)
+    if await _next_led(rig, before, timeout_per_step, ()) is None:
+        raise TimeoutError("the daemon did not answer the CALIBRATE press")
+    stored = 0
+    for tries in range(len(rig.world.poses)):
+        rig.world.needle = tries
+        before = len(rig.mcu.hal.led_history)
+        rig.mcu.press(m.BUTTON_CAPTURE, 0.08)
+        led = await _next_led(rig, before, timeout_per_step, (m.LED_BUSY,))
+        if led is None:
+            raise TimeoutError(f"no LED answer to capture {tries + 1}")
+        log.info("operator: capture %d -> %s", tries + 1, m.LED_NAMES[led])
+        if led != m.LED_OK:
+            continue
+        stored += 1
+        if stored >= points:
+            solved = await _next_led(rig, before, timeout_per_step, (m.LED_BUSY, m.LED_OK))
+            if solved == m.LED_DONE:
+                return True
+    return False

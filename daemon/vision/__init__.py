@@ -1,0 +1,1 @@
+"""Vision: the fluorescent marker in the depth camera's frames."""

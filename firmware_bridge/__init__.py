@@ -1,0 +1,1 @@
+"""The MCU link: host protocol and asyncio serial link, MicroPython firmware, simulator."""

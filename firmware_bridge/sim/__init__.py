@@ -1,0 +1,1 @@
+"""The simulated MCU: the real firmware modules on a virtual HAL, behind a pseudo-terminal."""

@@ -1,0 +1,1 @@
+"""Needle segmentation and tip finding for the US image."""

@@ -1,0 +1,1 @@
+"""Needle tip detectors: the classical baseline (and, later, the quantised U-Net)."""
