@@ -1,0 +1,85 @@
+"""The daemon on the simulated rig, in process: rejections keep it running, data is kept."""
+
+from __future__ import annotations
+
+import asyncio
+import sqlite3
+from pathlib import Path
+
+from tests.conftest import running_sim
+from uscal.daemon.service import State
+from uscal.daemon.sim.rig import operate
+from uscal.firmware_bridge.firmware import messages as m
+
+
+async def _press(rig, button: int) -> int:  # type: ignore[no-untyped-def]
+    before = len(rig.mcu.hal.led_history)
+    rig.mcu.press(button, 0.06)
+    for _ in range(1000):
+        outcome = [p for p in rig.mcu.hal.led_history[before:] if p != m.LED_BUSY]
+        if outcome:
+            return outcome[0]
+        await asyncio.sleep(0.02)
+    raise AssertionError("no LED answer")
+
+
+def test_missing_marker_is_rejected_with_reason_and_the_session_goes_on(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running_sim(tmp_path, points=6) as r:
+            assert await _press(r.rig, m.BUTTON_CALIBRATE) == m.LED_OK
+            r.rig.camera.visible = False
+            assert await _press(r.rig, m.BUTTON_CAPTURE) == m.LED_ERROR
+            assert "no marker found in the colour image" in r.daemon.last_message
+            assert r.daemon.state == State.COLLECTING
+            assert r.daemon.session is not None and r.daemon.session.pair_ids == []
+            r.rig.camera.visible = True
+            assert await operate(r.rig, 6)
+            assert r.daemon.last_calibration is not None
+
+    asyncio.run(scenario())
+
+
+def test_mcu_garbage_mid_session_is_survived(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running_sim(tmp_path, points=6) as r:
+            for junk in (b"\xde\xad\xbe\xef" * 50, b"\x00\x00\x01\x02\x00", bytes(range(256))):
+                r.rig.mcu.hal.write(junk + b"\x00")
+            assert await operate(r.rig, 6)
+            status = r.daemon.link.get_status()
+            assert status["bad_frames"] >= 2
+            assert status["connected"]
+            assert r.daemon.last_calibration is not None
+
+    asyncio.run(scenario())
+
+
+def test_acknowledged_pairs_are_on_disk_and_a_restart_resumes(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running_sim(tmp_path, points=8) as r:
+            assert await _press(r.rig, m.BUTTON_CALIBRATE) == m.LED_OK
+            for i in range(3):
+                r.rig.world.needle = i
+                assert await _press(r.rig, m.BUTTON_CAPTURE) == m.LED_OK
+            db = r.config.store.path
+            # Another connection sees every acknowledged pair: committed, not buffered.
+            with sqlite3.connect(db) as other:
+                assert other.execute("SELECT COUNT(*) FROM pairs").fetchone()[0] == 3
+        async with running_sim(tmp_path, points=8) as r2:
+            assert r2.daemon.state == State.COLLECTING
+            assert r2.daemon.session is not None and len(r2.daemon.session.pair_ids) == 3
+
+    asyncio.run(scenario())
+
+
+def test_bracket_moved_mid_session_refuses_captures(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running_sim(tmp_path, points=6) as r:
+            assert await _press(r.rig, m.BUTTON_CALIBRATE) == m.LED_OK
+            r.rig.mcu.set_holes(4, 4)
+            await asyncio.sleep(0.3)
+            assert await _press(r.rig, m.BUTTON_CAPTURE) == m.LED_ERROR
+            assert "move it back or abort" in r.daemon.last_message
+            assert await _press(r.rig, m.BUTTON_ABORT) in (m.LED_IDLE,)
+            assert r.daemon.session is None
+
+    asyncio.run(scenario())
