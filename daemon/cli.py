@@ -37,28 +37,44 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--config", type=Path, help="TOML config (backends are replaced by the sim)")
     sim.add_argument("--points", type=int, default=10, help="pairs to capture (default 10)")
     sim.add_argument("--seed", type=int, help="world seed (default: the config's [sim] seed)")
-    sim.add_argument("--listen", action="append", help="Zenoh listen endpoint (repeatable; "
-                     "default tcp/127.0.0.1:7447)")
+    sim.add_argument(
+        "--listen",
+        action="append",
+        help="Zenoh listen endpoint (repeatable; default tcp/127.0.0.1:7447)",
+    )
     sim.add_argument("--rig-id", help="rig id (default: the config's)")
     sim.add_argument("--state-dir", type=Path, help="keep the database here (default: temporary)")
     sim.add_argument("--serve", action="store_true", help="keep serving after publishing")
     sim.add_argument("--json", action="store_true", help="print the result as one JSON line")
 
     watch = sub.add_parser("watch", help="a robot arm's view: print each published calibration")
-    watch.add_argument("--connect", action="append", default=None,
-                       help="Zenoh endpoint of the daemon (default tcp/127.0.0.1:7447)")
+    watch.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        help="Zenoh endpoint of the daemon (default tcp/127.0.0.1:7447)",
+    )
     watch.add_argument("--rig-id", default="rig-01")
     watch.add_argument("--count", type=int, default=0, help="exit after N calibrations (0: never)")
-    watch.add_argument("--timeout", type=float, default=0.0, help="give up after S seconds (0: never)")
+    watch.add_argument(
+        "--timeout", type=float, default=0.0, help="give up after S seconds (0: never)"
+    )
 
     solve = sub.add_parser("solve", help="solve a calibration offline from PAIRS.csv")
     solve.add_argument("pairs", type=Path, help="CSV with header u,v,x,y,z (px, mm)")
     group = solve.add_mutually_exclusive_group(required=True)
-    group.add_argument("--camera-from-probe", metavar="TX,TY,TZ",
-                       help="translation of T_camera_from_probe in mm")
-    group.add_argument("--camera-from-probe-file", type=Path, metavar="FILE",
-                       help="full 4x4 T_camera_from_probe, 4 rows of 4 numbers")
-    solve.add_argument("--model", default="auto", choices=("affine", "similarity", "anisotropic", "auto"))
+    group.add_argument(
+        "--camera-from-probe", metavar="TX,TY,TZ", help="translation of T_camera_from_probe in mm"
+    )
+    group.add_argument(
+        "--camera-from-probe-file",
+        type=Path,
+        metavar="FILE",
+        help="full 4x4 T_camera_from_probe, 4 rows of 4 numbers",
+    )
+    solve.add_argument(
+        "--model", default="auto", choices=("affine", "similarity", "anisotropic", "auto")
+    )
     solve.add_argument("--bootstrap", type=int, default=200, help="bootstrap rounds (0: none)")
     solve.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
@@ -99,8 +115,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         config = config.replace("rig", id=args.rig_id)
     if args.points < 3:
         raise ConfigError(f"--points {args.points}: at least 3 pairs are needed")
-    config = config.replace("session", points=args.points,
-                            min_points=min(config.session.min_points, args.points))
+    config = config.replace(
+        "session", points=args.points, min_points=min(config.session.min_points, args.points)
+    )
     return asyncio.run(run_sim(config, args.points, args.serve, args.state_dir, args.json))
 
 
@@ -123,7 +140,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "watch":
             from uscal.daemon.watch import watch
 
-            return watch(args.connect or ["tcp/127.0.0.1:7447"], args.rig_id, args.count, args.timeout)
+            return watch(
+                args.connect or ["tcp/127.0.0.1:7447"], args.rig_id, args.count, args.timeout
+            )
         if args.command == "bench":
             from uscal.daemon.bench import bench_solve
 

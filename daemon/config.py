@@ -208,9 +208,7 @@ def parse_config(data: dict[str, Any], source: str = "<config>") -> Config:
     built: dict[str, Any] = {}
     for name, value in data.items():
         if name not in sections:
-            raise ConfigError(
-                f"{source}: [{name}]: unknown section (known: {', '.join(sections)})"
-            )
+            raise ConfigError(f"{source}: [{name}]: unknown section (known: {', '.join(sections)})")
         if not isinstance(value, dict):
             raise ConfigError(f"{source}: {name}: expected a [{name}] table, got {value!r}")
         built[name] = _build(sections[name], value, name, source)
@@ -268,5 +266,3 @@ def sim_config(base: Config | None = None, state_dir: Path | None = None) -> Con
     if state_dir is not None:
         c = dataclasses.replace(c, store=StoreConfig(path=str(state_dir / "uscal.db")))
     return c
-
-

@@ -37,7 +37,9 @@ def read_pairs(path: str | Path) -> tuple[NDArray[np.float64], NDArray[np.float6
             try:
                 value = float(cell)
             except ValueError:
-                raise SolveInputError(f"{p}: line {line_no}: {name} = {cell.strip()!r} is not a number") from None
+                raise SolveInputError(
+                    f"{p}: line {line_no}: {name} = {cell.strip()!r} is not a number"
+                ) from None
             if not math.isfinite(value):
                 raise SolveInputError(f"{p}: line {line_no}: {name} = {cell.strip()} is not finite")
             values.append(value)
@@ -54,9 +56,13 @@ def parse_translation(text: str) -> NDArray[np.float64]:
     try:
         values = [float(v) for v in parts]
     except ValueError:
-        raise SolveInputError(f"--camera-from-probe {text!r}: expected three numbers TX,TY,TZ in mm") from None
+        raise SolveInputError(
+            f"--camera-from-probe {text!r}: expected three numbers TX,TY,TZ in mm"
+        ) from None
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise SolveInputError(f"--camera-from-probe {text!r}: expected three finite numbers TX,TY,TZ")
+        raise SolveInputError(
+            f"--camera-from-probe {text!r}: expected three finite numbers TX,TY,TZ"
+        )
     T = np.eye(4)
     T[:3, 3] = values
     return T

@@ -21,7 +21,11 @@ def new_calibration_id(now: float | None = None) -> str:
 
 
 def calibration_payload(
-    cal: Calibration, cal_id: str, rig_id: str, holes: tuple[int, int], detector: str,
+    cal: Calibration,
+    cal_id: str,
+    rig_id: str,
+    holes: tuple[int, int],
+    detector: str,
     pair_ids: list[int],
 ) -> dict[str, Any]:
     figures = cal.to_dict()

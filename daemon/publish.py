@@ -39,7 +39,9 @@ def open_session(cfg: ZenohConfig) -> Any:
 
 
 class Publisher:
-    def __init__(self, cfg: ZenohConfig, rig_id: str, lookup: Callable[[str], dict[str, Any] | None]) -> None:
+    def __init__(
+        self, cfg: ZenohConfig, rig_id: str, lookup: Callable[[str], dict[str, Any] | None]
+    ) -> None:
         self.cfg = cfg
         self.prefix = f"uscal/{rig_id}"
         self.lookup = lookup

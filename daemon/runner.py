@@ -68,7 +68,9 @@ def summary(payload: dict[str, Any], rig: SimRig) -> dict[str, Any]:
     }
 
 
-async def run_sim(config: Config, points: int, serve: bool, state_dir: Path | None, as_json: bool) -> int:
+async def run_sim(
+    config: Config, points: int, serve: bool, state_dir: Path | None, as_json: bool
+) -> int:
     with tempfile.TemporaryDirectory(prefix="uscal-sim-") as tmp:
         state = state_dir or Path(tmp)
         state.mkdir(parents=True, exist_ok=True)
@@ -77,8 +79,15 @@ async def run_sim(config: Config, points: int, serve: bool, state_dir: Path | No
         world = rig.world
         store = Store(config.store.path)
         publisher = Publisher(config.zenoh, config.rig.id, store.calibration)
-        daemon = Daemon(config, world.geometry, rig.camera, rig.ultrasound, store, publisher,
-                        extent=world.image_extent())
+        daemon = Daemon(
+            config,
+            world.geometry,
+            rig.camera,
+            rig.ultrasound,
+            store,
+            publisher,
+            extent=world.image_extent(),
+        )
         stop = asyncio.Event()
         _stop_on_signals(stop)
         runner = asyncio.create_task(daemon.run(stop))
@@ -114,7 +123,9 @@ async def run_sim(config: Config, points: int, serve: bool, state_dir: Path | No
 
 
 def human_summary(info: dict[str, Any]) -> str:
-    rows = "\n".join("    " + "  ".join(f"{v:9.4f}" for v in row) for row in info["T_probe_from_image"])
+    rows = "\n".join(
+        "    " + "  ".join(f"{v:9.4f}" for v in row) for row in info["T_probe_from_image"]
+    )
     return (
         f"published {info['calibration']} ({info['model']}, {info['pairs']} pairs)\n"
         f"  CR {info['cr_mm']:.3f} mm, TRE {info['tre_mm']:.3f} mm, "

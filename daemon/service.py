@@ -79,8 +79,13 @@ class SessionState:
 
 class Daemon:
     def __init__(
-        self, config: Config, geometry: RigGeometry, camera: DepthCamera,
-        ultrasound: UltrasoundSource, store: Store, publisher: Publisher,
+        self,
+        config: Config,
+        geometry: RigGeometry,
+        camera: DepthCamera,
+        ultrasound: UltrasoundSource,
+        store: Store,
+        publisher: Publisher,
         extent: tuple[float, float, float, float] | None = None,
     ) -> None:
         self.config = config
@@ -130,8 +135,11 @@ class Daemon:
             pairs = self.store.pairs(sid)
             self.session = SessionState(sid, (cam_hole, probe_hole), target, [p.id for p in pairs])
             self.state = State.COLLECTING
-            self._say("resumed", f"resumed session {sid} with {len(pairs)}/{target} pairs "
-                      "(capture to go on, abort to drop it)")
+            self._say(
+                "resumed",
+                f"resumed session {sid} with {len(pairs)}/{target} pairs "
+                "(capture to go on, abort to drop it)",
+            )
 
     # -- status ----------------------------------------------------------------------------
     def get_status(self) -> dict[str, Any]:
@@ -142,8 +150,12 @@ class Daemon:
             "state": str(self.state),
             "progress": None if s is None else {"pairs": len(s.pair_ids), "target": s.target},
             "message": self.last_message,
-            "current_calibration": None if self.last_calibration is None else self.last_calibration["id"],
-            "holes": None if self.holes is None else {"camera": self.holes[0], "probe": self.holes[1]},
+            "current_calibration": None
+            if self.last_calibration is None
+            else self.last_calibration["id"],
+            "holes": None
+            if self.holes is None
+            else {"camera": self.holes[0], "probe": self.holes[1]},
             "water": None if self.level is None else m.LEVEL_NAMES[self.level],
             "hardware": {
                 "mcu": self.link.get_status(),
@@ -186,7 +198,8 @@ class Daemon:
         elif ev.type == m.BUTTON:
             self._on_button(ev.fields[0], ev.fields[1])
         elif ev.type == m.PUMP_STATE and ev.fields[1] in (
-            m.PUMP_REASON_HOST_SILENT, m.PUMP_REASON_TIMEOUT
+            m.PUMP_REASON_HOST_SILENT,
+            m.PUMP_REASON_TIMEOUT,
         ):
             self.pump_fault = m.PUMP_REASON_NAMES[ev.fields[1]]
             self._level_changed.set()
@@ -231,8 +244,10 @@ class Daemon:
 
     def start_session(self) -> bool:
         if self.session is not None:
-            return self._refuse(f"a session is already open ({len(self.session.pair_ids)} "
-                                "pairs): capture, finish with a long press, or abort")
+            return self._refuse(
+                f"a session is already open ({len(self.session.pair_ids)} "
+                "pairs): capture, finish with a long press, or abort"
+            )
         if self.holes is None or m.HOLE_NONE in self.holes:
             return self._refuse("bracket holes unknown: seat both brackets in a hole")
         try:
@@ -266,19 +281,27 @@ class Daemon:
             return
         self.pump_fault = None
         if not await self.link.command(m.PUMP, cmd):
-            raise Rejection("mcu", f"the rig board did not acknowledge the {what} command: "
-                            "check the MCU link (hw)")
+            raise Rejection(
+                "mcu",
+                f"the rig board did not acknowledge the {what} command: check the MCU link (hw)",
+            )
         deadline = time.monotonic() + timeout
         while self.level != level:
             self._level_changed.clear()
             if self.pump_fault is not None:
-                raise Rejection("water", f"the MCU stopped the pump ({self.pump_fault}) before "
-                                f"the sink could {what}: check the pump and level sensor")
+                raise Rejection(
+                    "water",
+                    f"the MCU stopped the pump ({self.pump_fault}) before "
+                    f"the sink could {what}: check the pump and level sensor",
+                )
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 await self.link.command(m.PUMP, m.PUMP_STOP)
-                raise Rejection("water", f"the sink did not {what} within {timeout:.0f} s: "
-                                "check the pump, hoses and level sensor")
+                raise Rejection(
+                    "water",
+                    f"the sink did not {what} within {timeout:.0f} s: "
+                    "check the pump, hoses and level sensor",
+                )
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._level_changed.wait(), remaining)
 
@@ -291,8 +314,10 @@ class Daemon:
             self._say("rejected", "a capture is already running: wait for the LED")
             return
         if self.holes != s.holes:
-            self._say("rejected", f"bracket in holes {self.holes}, session taken at {s.holes}: "
-                      "move it back or abort")
+            self._say(
+                "rejected",
+                f"bracket in holes {self.holes}, session taken at {s.holes}: move it back or abort",
+            )
             await self._led(m.LED_ERROR)
             return
         self._busy = True
@@ -309,17 +334,24 @@ class Daemon:
             self._busy = False
         s.pair_ids.append(pid)
         self.state = State.COLLECTING
-        self._say("captured", f"pair {len(s.pair_ids)}/{s.target} stored: image "
-                  f"({p_image[0]:.1f}, {p_image[1]:.1f}) px, camera "
-                  f"({p_camera[0]:.1f}, {p_camera[1]:.1f}, {p_camera[2]:.1f}) mm",
-                  pair_id=pid)
+        self._say(
+            "captured",
+            f"pair {len(s.pair_ids)}/{s.target} stored: image "
+            f"({p_image[0]:.1f}, {p_image[1]:.1f}) px, camera "
+            f"({p_camera[0]:.1f}, {p_camera[1]:.1f}, {p_camera[2]:.1f}) mm",
+            pair_id=pid,
+        )
         await self._led(m.LED_OK)
         if len(s.pair_ids) >= s.target:
             await self.finish()
 
-    async def _capture_pair(self, s: SessionState) -> tuple[int, tuple[float, float], tuple[float, float, float]]:
+    async def _capture_pair(
+        self, s: SessionState
+    ) -> tuple[int, tuple[float, float], tuple[float, float, float]]:
         cfg = self.config
-        await self._set_pump_and_wait(m.PUMP_DRAIN, m.LEVEL_DRY, cfg.session.drain_timeout_s, "drain")
+        await self._set_pump_and_wait(
+            m.PUMP_DRAIN, m.LEVEL_DRY, cfg.session.drain_timeout_s, "drain"
+        )
         if self.level != m.LEVEL_DRY:
             raise Rejection("water", "water in the sink: drain it before the camera capture")
         try:
@@ -342,31 +374,42 @@ class Daemon:
         p_image = (tip.tip[0] - ou, tip.tip[1] - ov)
         p_camera = (float(fix.p_camera[0]), float(fix.p_camera[1]), float(fix.p_camera[2]))
         self._check_new_point(s, p_image, p_camera)
-        detail = {"marker_px": fix.pixel, "depth_pixels": fix.depth_pixels,
-                  "marker_spread_mm": fix.spread_mm, "tip_confidence": tip.confidence,
-                  "direction": tip.direction}
+        detail = {
+            "marker_px": fix.pixel,
+            "depth_pixels": fix.depth_pixels,
+            "marker_spread_mm": fix.spread_mm,
+            "tip_confidence": tip.confidence,
+            "direction": tip.direction,
+        }
         try:
             pid = self.store.add_pair(s.id, p_image, p_camera, detail)
         except StoreError as exc:
             raise Rejection("store", f"{exc}: the pair was not stored") from exc
         return pid, p_image, p_camera
 
-    def _check_new_point(self, s: SessionState, p_image: tuple[float, float],
-                         p_camera: tuple[float, float, float]) -> None:
+    def _check_new_point(
+        self, s: SessionState, p_image: tuple[float, float], p_camera: tuple[float, float, float]
+    ) -> None:
         pairs = self.store.pairs(s.id)
         if not pairs:
             return
         cams = np.array([[p.x, p.y, p.z] for p in pairs])
         nearest = float(np.linalg.norm(cams - np.array(p_camera), axis=1).min())
         if nearest < self.config.session.duplicate_mm:
-            raise Rejection("duplicate", f"needle tip only {nearest:.1f} mm from a stored point: "
-                            "move the needle to a new position")
+            raise Rejection(
+                "duplicate",
+                f"needle tip only {nearest:.1f} mm from a stored point: "
+                "move the needle to a new position",
+            )
         if len(pairs) >= 2:
             imgs = np.array([[p.u, p.v] for p in pairs] + [list(p_image)])
             spread, _ = image_spread(imgs)
             if spread < self.config.quality.min_spread:
-                raise Rejection("collinear", "the point lies on a line with the others: "
-                                "move the needle off that line (another angle)")
+                raise Rejection(
+                    "collinear",
+                    "the point lies on a line with the others: "
+                    "move the needle off that line (another angle)",
+                )
 
     async def finish(self) -> None:
         s = self.session
@@ -374,8 +417,11 @@ class Daemon:
             self._say("rejected", "no session open")
             return
         if len(s.pair_ids) < self.config.session.min_points:
-            self._say("rejected", f"{len(s.pair_ids)} pairs, need at least "
-                      f"{self.config.session.min_points} to solve: capture more")
+            self._say(
+                "rejected",
+                f"{len(s.pair_ids)} pairs, need at least "
+                f"{self.config.session.min_points} to solve: capture more",
+            )
             return
         self.state = State.SOLVING
         pairs = self.store.pairs(s.id)
@@ -383,8 +429,13 @@ class Daemon:
         q = self.config.quality
         try:
             cal: Calibration = await asyncio.to_thread(
-                solve, [[p.u, p.v] for p in pairs], [[p.x, p.y, p.z] for p in pairs], T_cp,
-                q.model, bootstrap=q.bootstrap, extent=self.extent,
+                solve,
+                [[p.u, p.v] for p in pairs],
+                [[p.x, p.y, p.z] for p in pairs],
+                T_cp,
+                q.model,
+                bootstrap=q.bootstrap,
+                extent=self.extent,
             )
         except SolveInputError as exc:
             self.state = State.COLLECTING
@@ -397,13 +448,18 @@ class Daemon:
             drop = [pairs[i].id for i in cal.outliers]
             self.store.discard_pairs(drop)
             s.pair_ids = [pid for pid in s.pair_ids if pid not in drop]
-            self._say("rejected", "calibration refused: " + "; ".join(problems),
-                      retake=cal.outliers, tre_mm=cal.tre_mm)
+            self._say(
+                "rejected",
+                "calibration refused: " + "; ".join(problems),
+                retake=cal.outliers,
+                tre_mm=cal.tre_mm,
+            )
             await self._led(m.LED_ERROR)
             return
         cal_id = new_calibration_id()
-        payload = calibration_payload(cal, cal_id, self.config.rig.id, s.holes, "classical",
-                                      [p.id for p in pairs])
+        payload = calibration_payload(
+            cal, cal_id, self.config.rig.id, s.holes, "classical", [p.id for p in pairs]
+        )
         try:
             self.store.add_calibration(cal_id, s.id, payload)
         except StoreError as exc:
@@ -415,9 +471,12 @@ class Daemon:
         self.last_calibration = payload
         self.publisher.set_current(payload)
         self.state = State.PUBLISHED
-        self._say("published", f"calibration {cal_id} published: {cal.model}, TRE "
-                  f"{cal.tre_mm:.2f} mm, leave-one-out TRE {cal.loo_tre_mm or 0:.2f} mm",
-                  calibration=cal_id)
+        self._say(
+            "published",
+            f"calibration {cal_id} published: {cal.model}, TRE "
+            f"{cal.tre_mm:.2f} mm, leave-one-out TRE {cal.loo_tre_mm or 0:.2f} mm",
+            calibration=cal_id,
+        )
         await self._led(m.LED_DONE)
         self.published.set()
         self.state = State.IDLE
@@ -429,4 +488,4 @@ def crop_average(frames: list[NDArray[np.uint8]], crop: list[int]) -> NDArray[np
     x, y, w, h = crop
     if w > 0 and h > 0:
         stack = stack[y : y + h, x : x + w]
-    return np.clip(np.rint(stack), 0, 255).astype(np.uint8)
+    return np.asarray(np.clip(np.rint(stack), 0, 255), dtype=np.uint8)

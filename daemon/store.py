@@ -112,8 +112,13 @@ class Store:
         )
         return [(int(a), int(b), int(c), int(d)) for a, b, c, d in rows]
 
-    def add_pair(self, session_id: int, p_image: tuple[float, float],
-                 p_camera: tuple[float, float, float], detail: dict[str, Any]) -> int:
+    def add_pair(
+        self,
+        session_id: int,
+        p_image: tuple[float, float],
+        p_camera: tuple[float, float, float],
+        detail: dict[str, Any],
+    ) -> int:
         """Commit one pair (durable when this returns) and return its id."""
         return self._write(
             "INSERT INTO pairs (session_id, u, v, x, y, z, captured, detail) "
@@ -140,7 +145,8 @@ class Store:
             try:
                 self._db.execute("BEGIN IMMEDIATE")
                 self._db.execute(
-                    "INSERT INTO calibrations (id, created, session_id, payload) VALUES (?, ?, ?, ?)",
+                    "INSERT INTO calibrations (id, created, session_id, payload) "
+                    "VALUES (?, ?, ?, ?)",
                     (cal_id, time.time(), session_id, json.dumps(payload)),
                 )
                 self._db.execute(
@@ -164,8 +170,10 @@ class Store:
         return json.loads(rows[0][0]) if rows else None
 
     def history(self, limit: int = 20) -> list[tuple[str, float]]:
-        rows = self._read("SELECT id, created FROM calibrations ORDER BY created DESC LIMIT ?", (limit,))
+        rows = self._read(
+            "SELECT id, created FROM calibrations ORDER BY created DESC LIMIT ?", (limit,)
+        )
         return [(str(a), float(b)) for a, b in rows]
 
     def integrity_ok(self) -> bool:
-        return self._read("PRAGMA integrity_check")[0][0] == "ok"
+        return bool(self._read("PRAGMA integrity_check")[0][0] == "ok")

@@ -104,11 +104,12 @@ class McuLink:
         try:
             for _ in range(COMMAND_TRIES):
                 self._write(Message(kind, seq, tuple(fields)))
-                with contextlib.suppress(TimeoutError):
+                try:
                     await asyncio.wait_for(asyncio.shield(future), RETRY_S)
                     return True
-                if not self.connected:
-                    return False
+                except TimeoutError:
+                    if not self._connected.is_set():
+                        return False
             return False
         finally:
             self._acks.pop(seq, None)

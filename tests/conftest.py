@@ -38,17 +38,27 @@ class Running:
 
 
 @contextlib.asynccontextmanager
-async def running_sim(tmp_path: Path, points: int = 6, **section_changes: dict[str, object]) -> AsyncIterator[Running]:
+async def running_sim(
+    tmp_path: Path, points: int = 6, **section_changes: dict[str, object]
+) -> AsyncIterator[Running]:
     """A simulated rig and its daemon, in this process, on a loopback Zenoh port."""
-    config = sim_config(Config(), tmp_path).replace("zenoh", listen=[f"tcp/127.0.0.1:{free_port()}"])
+    config = sim_config(Config(), tmp_path).replace(
+        "zenoh", listen=[f"tcp/127.0.0.1:{free_port()}"]
+    )
     config = config.replace("session", points=points, min_points=min(points, 6))
     for section, changes in section_changes.items():
         config = config.replace(section, **changes)
     rig, config = build_rig(config, tmp_path, points)
     store = Store(config.store.path)
-    daemon = Daemon(config, rig.world.geometry, rig.camera, rig.ultrasound, store,
-                    Publisher(config.zenoh, config.rig.id, store.calibration),
-                    extent=rig.world.image_extent())
+    daemon = Daemon(
+        config,
+        rig.world.geometry,
+        rig.camera,
+        rig.ultrasound,
+        store,
+        Publisher(config.zenoh, config.rig.id, store.calibration),
+        extent=rig.world.image_extent(),
+    )
     stop = asyncio.Event()
     task = asyncio.create_task(daemon.run(stop))
     try:

@@ -38,7 +38,9 @@ def test_example_config_loads() -> None:
         ("[session\n", "not valid TOML"),
     ],
 )
-def test_bad_config_is_refused_with_file_key_and_reason(tmp_path: Path, text: str, message: str) -> None:
+def test_bad_config_is_refused_with_file_key_and_reason(
+    tmp_path: Path, text: str, message: str
+) -> None:
     path = tmp_path / "bad.toml"
     path.write_text(text)
     with pytest.raises(ConfigError) as info:
@@ -55,8 +57,15 @@ def test_missing_file() -> None:
 def test_cli_stops_on_bad_config(tmp_path: Path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text("[quality]\nmax_tre_mm = -1\n")
-    out = subprocess.run([sys.executable, "-m", "uscal.daemon.cli", "run", "--config", str(path)],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "uscal.daemon.cli", "run", "--config", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2
-    assert f"uscal: config error: {path}: [quality] max_tre_mm: must be >= 0.01, got -1.0" in out.stderr
+    assert (
+        f"uscal: config error: {path}: [quality] max_tre_mm: must be >= 0.01, got -1.0"
+        in out.stderr
+    )
     assert "Traceback" not in out.stderr

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import random
 
 import pytest
@@ -78,10 +79,8 @@ def test_random_streams_never_crash_or_yield_bad_crc(data: bytes) -> None:
     for payload in FrameDecoder().feed(data) + framing.FrameReader().feed(data):
         # Anything that comes out must carry a CRC that checks.
         assert protocol.decode_block(protocol.encode_frame(payload)[:-1]) == payload
-        try:
+        with contextlib.suppress(ProtocolError):
             protocol.decode_message(payload)
-        except ProtocolError:
-            pass
 
 
 @settings(max_examples=300)

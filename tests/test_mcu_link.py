@@ -38,14 +38,18 @@ def test_presses_arrive_once_and_unplug_replug_recovers(tmp_path: Path) -> None:
             assert await _wait_for(lambda: len(_buttons(events)) == 1)
             mcu.press(m.BUTTON_CALIBRATE, 1.0)  # a long press
             assert await _wait_for(lambda: len(_buttons(events)) == 2)
-            assert _buttons(events) == [(m.BUTTON_CAPTURE, m.PRESS_SHORT, 1),
-                                        (m.BUTTON_CALIBRATE, m.PRESS_LONG, 2)]
+            assert _buttons(events) == [
+                (m.BUTTON_CAPTURE, m.PRESS_SHORT, 1),
+                (m.BUTTON_CALIBRATE, m.PRESS_LONG, 2),
+            ]
             brackets = [e.fields for e in events if isinstance(e, Message) and e.type == m.BRACKET]
             assert brackets and brackets[0] == (1, 2)
 
             unplugged = time.monotonic()
             mcu.unplug()
-            assert await _wait_for(lambda: not link.connected, timeout=link.heartbeat_timeout_s + 0.5)
+            assert await _wait_for(
+                lambda: not link.connected, timeout=link.heartbeat_timeout_s + 0.5
+            )
             lost_after = time.monotonic() - unplugged
             assert lost_after <= link.heartbeat_timeout_s + 0.5
             mcu.plug()

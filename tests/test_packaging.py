@@ -16,9 +16,20 @@ ROOT = Path(__file__).parent.parent
 @pytest.mark.slow
 def test_wheel_installs_into_a_clean_venv_and_imports(tmp_path: Path) -> None:
     build = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w",
-         str(tmp_path / "dist"), str(ROOT)],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-w",
+            str(tmp_path / "dist"),
+            str(ROOT),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert build.returncode == 0, build.stderr
     (wheel,) = (tmp_path / "dist").glob("uscal-*.whl")
@@ -31,16 +42,29 @@ def test_wheel_installs_into_a_clean_venv_and_imports(tmp_path: Path) -> None:
     env = tmp_path / "venv"
     venv.create(env, with_pip=True)
     py = env / "bin" / "python"
-    install = subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
-                             capture_output=True, text=True, timeout=300)
+    install = subprocess.run(
+        [str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert install.returncode == 0, install.stderr
     # Modules without third-party imports load in the clean venv; the rest need the deps.
     probe = subprocess.run(
-        [str(py), "-c", "import uscal.daemon, uscal.daemon.config, uscal.firmware_bridge.firmware.framing as f;"
-         "print(uscal.daemon.__version__, hex(f.crc16_ccitt(b'123456789')))"],
-        capture_output=True, text=True, timeout=60, cwd=tmp_path,
+        [
+            str(py),
+            "-c",
+            "import uscal.daemon, uscal.daemon.config, uscal.firmware_bridge.firmware.framing as f;"
+            "print(uscal.daemon.__version__, hex(f.crc16_ccitt(b'123456789')))",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
     )
     assert probe.returncode == 0, probe.stderr
     assert probe.stdout.split() == ["0.1.0", "0x29b1"]
-    missing = subprocess.run([str(py), "-c", "import daemon"], capture_output=True, text=True, cwd=tmp_path)
+    missing = subprocess.run(
+        [str(py), "-c", "import daemon"], capture_output=True, text=True, cwd=tmp_path
+    )
     assert missing.returncode != 0

@@ -33,10 +33,27 @@ def _session(port: int) -> zenoh.Session:
 def test_sim_publishes_to_subscriber_and_late_joiner_gets_it(tmp_path: Path, port: int) -> None:
     seed = 7
     proc = subprocess.Popen(
-        [sys.executable, "-m", "uscal.daemon.cli", "sim", "--points", "10", "--seed", str(seed),
-         "--serve", "--json", "--listen", f"tcp/127.0.0.1:{port}", "--rig-id", "test-rig",
-         "--state-dir", str(tmp_path / "state")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "uscal.daemon.cli",
+            "sim",
+            "--points",
+            "10",
+            "--seed",
+            str(seed),
+            "--serve",
+            "--json",
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--rig-id",
+            "test-rig",
+            "--state-dir",
+            str(tmp_path / "state"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     key = "uscal/test-rig/calibration"
     received: queue.Queue[dict] = queue.Queue()
@@ -60,7 +77,9 @@ def test_sim_publishes_to_subscriber_and_late_joiner_gets_it(tmp_path: Path, por
         assert len(replies) == 1
         fetched = json.loads(replies[0].payload.to_bytes())
         assert fetched == payload
-        by_id = [r.ok for r in second.get(f"{key}/{payload['id']}", timeout=5.0) if r.ok is not None]
+        by_id = [
+            r.ok for r in second.get(f"{key}/{payload['id']}", timeout=5.0) if r.ok is not None
+        ]
         assert json.loads(by_id[0].payload.to_bytes())["id"] == payload["id"]
 
         world = make_world(seed, points=30)
@@ -86,9 +105,20 @@ def test_sim_publishes_to_subscriber_and_late_joiner_gets_it(tmp_path: Path, por
 @pytest.mark.slow
 def test_quick_start_sim_command_exits_zero(tmp_path: Path, port: int) -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "uscal.daemon.cli", "sim", "--points", "10", "--listen",
-         f"tcp/127.0.0.1:{port}"],
-        capture_output=True, text=True, timeout=180, env={**os.environ, "TMPDIR": str(tmp_path)},
+        [
+            sys.executable,
+            "-m",
+            "uscal.daemon.cli",
+            "sim",
+            "--points",
+            "10",
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env={**os.environ, "TMPDIR": str(tmp_path)},
     )
     assert out.returncode == 0, out.stderr
     assert "published cal-" in out.stdout

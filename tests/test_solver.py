@@ -80,7 +80,9 @@ def test_affine_loo_closed_form_matches_refits() -> None:
 def _noisy_sim(seed: int, n: int = 12) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     img_true = np.column_stack([rng.uniform(-110, 110, n), rng.uniform(20, 230, n)])
-    cam = apply(T_CP @ SEED_T_PROBE_FROM_IMAGE, img_true) + rng.normal(0, 0.5 / np.sqrt(3), (n, 3)) * np.sqrt(3)
+    cam = apply(T_CP @ SEED_T_PROBE_FROM_IMAGE, img_true) + rng.normal(
+        0, 0.5 / np.sqrt(3), (n, 3)
+    ) * np.sqrt(3)
     img = img_true + rng.normal(0, 0.75, img_true.shape)
     return img, cam, img_true
 
@@ -133,7 +135,13 @@ def test_quaternion_round_trip(q: list[float]) -> None:
 def test_bootstrap_reports_corners_and_centre() -> None:
     img, cam, _ = _noisy_sim(1)
     cal = solve(img, cam, T_CP, "similarity", bootstrap=100, seed=3)
-    assert set(cal.uncertainty95_mm) == {"top_left", "top_right", "bottom_left", "bottom_right", "centre"}
+    assert set(cal.uncertainty95_mm) == {
+        "top_left",
+        "top_right",
+        "bottom_left",
+        "bottom_right",
+        "centre",
+    }
     assert cal.uncertainty95_mm["centre"] < max(cal.uncertainty95_mm.values())
     again = solve(img, cam, T_CP, "similarity", bootstrap=100, seed=3)
     assert again.uncertainty95_mm == cal.uncertainty95_mm
@@ -144,8 +152,18 @@ def test_bootstrap_reports_corners_and_centre() -> None:
     [
         ([[0, 0], [10, 0]], [[0, 0, 0], [1, 0, 0]], T_CP, "at least 3 pairs"),
         ([[0, 0], [10, 0], [20, 0], [30, 0]], np.zeros((4, 3)), T_CP, "collinear"),
-        ([[0, 0], [10, 0], [0, 10], [0.2, 0]], np.zeros((4, 3)), T_CP, "rows 0 and 3 are duplicates"),
-        ([[0, 0], [10, 0], [0, float("nan")]], np.zeros((3, 3)), T_CP, "p_image row 2 is not finite"),
+        (
+            [[0, 0], [10, 0], [0, 10], [0.2, 0]],
+            np.zeros((4, 3)),
+            T_CP,
+            "rows 0 and 3 are duplicates",
+        ),
+        (
+            [[0, 0], [10, 0], [0, float("nan")]],
+            np.zeros((3, 3)),
+            T_CP,
+            "p_image row 2 is not finite",
+        ),
         ([[0, 0], [10, 0], [0, 10]], np.zeros((3, 2)), T_CP, "expected (N, 3)"),
         ([[0, 0], [10, 0], [0, 10]], np.zeros((4, 3)), T_CP, "pairs must match"),
         ([[0, 0], [10, 0], [0, 10]], np.zeros((3, 3)), np.zeros((4, 4)), "last row"),
@@ -159,19 +177,37 @@ def test_refusals_name_the_reason(img: object, cam: object, T: object, message: 
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "uscal.daemon.cli", *args],
-                          capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        [sys.executable, "-m", "uscal.daemon.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
 
 
 def test_cli_solve_json(tmp_path) -> None:
     img, cam, _ = _noisy_sim(2)
     csv = tmp_path / "pairs.csv"
-    csv.write_text("u,v,x,y,z\n" + "\n".join(",".join(f"{v:.6f}" for v in (*a, *b)) for a, b in zip(img, cam, strict=True)))
+    csv.write_text(
+        "u,v,x,y,z\n"
+        + "\n".join(",".join(f"{v:.6f}" for v in (*a, *b)) for a, b in zip(img, cam, strict=True))
+    )
     out = _cli("solve", str(csv), "--camera-from-probe", "35.31,-50.24,349.0", "--json")
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)
-    for key in ("model", "T_probe_from_image", "T_camera_from_image", "cr_mm", "tre_mm",
-                "loo_cr_mm", "loo_tre_mm", "residuals_mm", "outliers", "mm_per_px", "condition"):
+    for key in (
+        "model",
+        "T_probe_from_image",
+        "T_camera_from_image",
+        "cr_mm",
+        "tre_mm",
+        "loo_cr_mm",
+        "loo_tre_mm",
+        "residuals_mm",
+        "outliers",
+        "mm_per_px",
+        "condition",
+    ):
         assert key in d
     assert len(d["residuals_mm"]) == len(img)
     assert np.array(d["T_probe_from_image"]).shape == (4, 3)
@@ -193,7 +229,9 @@ def test_cli_solve_json(tmp_path) -> None:
         ("u,v,x,y,z\n0,0,0,0,0\n10,0,0,0,0\n0,10,0,0,0\n", "1,2", "three finite numbers"),
     ],
 )
-def test_cli_solve_bad_input_one_line(tmp_path, content: str, translation: str, message: str) -> None:
+def test_cli_solve_bad_input_one_line(
+    tmp_path, content: str, translation: str, message: str
+) -> None:
     csv = tmp_path / "pairs.csv"
     csv.write_text(content)
     out = _cli("solve", str(csv), "--camera-from-probe", translation)

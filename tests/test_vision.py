@@ -44,7 +44,9 @@ def test_two_markers_are_refused(world) -> None:  # type: ignore[no-untyped-def]
     frame = SimCamera(world, seed=2).render()
     colour = frame.colour.copy()
     colour[20:30, 20:30] = MARKER_BGR.astype(np.uint8)
-    twin = DepthColourFrame(colour, frame.depth, frame.depth_scale_mm, frame.intrinsics, frame.timestamp)
+    twin = DepthColourFrame(
+        colour, frame.depth, frame.depth_scale_mm, frame.intrinsics, frame.timestamp
+    )
     with pytest.raises(MarkerError, match="2 marker-coloured blobs"):
         locate([twin], MarkerConfig(radius_mm=world.marker_radius_mm))
 

@@ -11,9 +11,11 @@ def quality_problems(cal: Calibration, limits: QualityConfig) -> list[str]:
     problems: list[str] = []
     if cal.outliers:
         ids = ", ".join(str(i) for i in cal.outliers)
-        worst = ", ".join(
-            f"{cal.loo_residuals_mm[i]:.2f}" for i in cal.outliers
-        ) if cal.loo_residuals_mm is not None else "?"
+        worst = (
+            ", ".join(f"{cal.loo_residuals_mm[i]:.2f}" for i in cal.outliers)
+            if cal.loo_residuals_mm is not None
+            else "?"
+        )
         problems.append(f"points {ids} are outliers (leave-one-out {worst} mm): retake them")
     if cal.tre_mm > limits.max_tre_mm:
         problems.append(

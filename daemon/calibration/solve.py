@@ -188,8 +188,13 @@ def choose_model(p_image: Array, p_probe: Array) -> tuple[str, str, dict[str, fl
 
 
 def bootstrap_uncertainty(
-    model: str, p_image: Array, p_probe: Array, T: Array, eval_px: dict[str, Array],
-    rounds: int, seed: int,
+    model: str,
+    p_image: Array,
+    p_probe: Array,
+    T: Array,
+    eval_px: dict[str, Array],
+    rounds: int,
+    seed: int,
 ) -> dict[str, float]:
     """95th percentile of the mapped-point change over bootstrap refits, per named point."""
     rng = np.random.default_rng(seed)
@@ -210,7 +215,9 @@ def bootstrap_uncertainty(
     return {name: float(v) for name, v in zip(names, p95, strict=True)}
 
 
-def eval_points(p_image: Array, extent: tuple[float, float, float, float] | None) -> dict[str, Array]:
+def eval_points(
+    p_image: Array, extent: tuple[float, float, float, float] | None
+) -> dict[str, Array]:
     """Image corners and centre (of `extent` = u0, u1, v0, v1, else the points' bounds)."""
     if extent is None:
         (u0, v0), (u1, v1) = p_image.min(axis=0), p_image.max(axis=0)
@@ -243,7 +250,7 @@ def solve(
     cam = _as_points("p_camera", p_camera, 3)
     T_cp = check_rigid(T_camera_from_probe)
     _check_pairs(img, cam, min_separation_px)
-    p_probe = models.apply_rigid(np.linalg.inv(T_cp), cam)
+    p_probe = models.apply_rigid(np.asarray(np.linalg.inv(T_cp), np.float64), cam)
     if model == "auto":
         chosen, reason, scores = choose_model(img, p_probe)
     else:

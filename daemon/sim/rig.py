@@ -54,7 +54,9 @@ def build_rig(config: Config, state_dir: Path, points: int) -> tuple[SimRig, Con
         config,
         mcu=dataclasses.replace(config.mcu, port=str(mcu.port_path)),
         ultrasound=dataclasses.replace(
-            config.ultrasound, crop=[x, y, w, h], origin_px=list(world.origin_px),
+            config.ultrasound,
+            crop=[x, y, w, h],
+            origin_px=list(world.origin_px),
             insertion="left",
         ),
     )

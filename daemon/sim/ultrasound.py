@@ -80,6 +80,8 @@ def _erfc(x: NDArray[np.float64]) -> NDArray[np.float64]:
     """Complementary error function (Abramowitz-Stegun 7.1.26, |error| < 1.5e-7)."""
     z = np.abs(x)
     t = 1.0 / (1.0 + 0.3275911 * z)
-    poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))))
+    poly = t * (
+        0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429)))
+    )
     erfc_pos = poly * np.exp(-z * z)
-    return np.where(x >= 0, erfc_pos, 2.0 - erfc_pos)
+    return np.asarray(np.where(x >= 0, erfc_pos, 2.0 - erfc_pos), np.float64)

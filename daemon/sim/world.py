@@ -71,7 +71,7 @@ class SimWorld:
 
     def tip_camera(self, pose: NeedlePose | None = None) -> Array:
         p = pose or self.pose
-        return apply(self.T_camera_from_image, np.array([p.tip_image]))[0]
+        return np.asarray(apply(self.T_camera_from_image, np.array([p.tip_image]))[0], np.float64)
 
     def image_extent(self) -> tuple[float, float, float, float]:
         """u0, u1, v0, v1 of the US image in the image frame."""
@@ -85,7 +85,9 @@ class SimWorld:
         uu, vv = np.meshgrid(np.arange(u0, u1 + 1e-9, step_px), np.arange(v0, v1 + 1e-9, step_px))
         grid = np.column_stack([uu.ravel(), vv.ravel()])
         return np.asarray(
-            np.linalg.norm(apply(T_camera_from_image, grid) - apply(self.T_camera_from_image, grid), axis=1)
+            np.linalg.norm(
+                apply(T_camera_from_image, grid) - apply(self.T_camera_from_image, grid), axis=1
+            )
         )
 
 
@@ -116,7 +118,9 @@ def _geometry(rng: np.random.Generator) -> RigGeometry:
 
 
 def needle_poses(
-    rng: np.random.Generator, pivot: tuple[float, float], extent: tuple[float, float, float, float],
+    rng: np.random.Generator,
+    pivot: tuple[float, float],
+    extent: tuple[float, float, float, float],
     count: int,
 ) -> list[NeedlePose]:
     """Tips spread over the image (jittered grid), each on a line through the guide pivot."""

@@ -41,7 +41,9 @@ class MarkerFix:
     spread_mm: float  # RMS scatter of the per-frame points
 
 
-def _blob(frame: DepthColourFrame, cfg: MarkerConfig) -> tuple[NDArray[np.uint8], int, int, int, int]:
+def _blob(
+    frame: DepthColourFrame, cfg: MarkerConfig
+) -> tuple[NDArray[np.uint8], int, int, int, int]:
     hsv = cv2.cvtColor(frame.colour, cv2.COLOR_BGR2HSV)
     mask = cv2.inRange(hsv, np.array(cfg.hsv_low, np.uint8), np.array(cfg.hsv_high, np.uint8))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
@@ -77,7 +79,9 @@ def _blob(frame: DepthColourFrame, cfg: MarkerConfig) -> tuple[NDArray[np.uint8]
     return (labels == label).astype(np.uint8), x, y, w, h
 
 
-def _coverage(colour: NDArray[np.uint8], blob: NDArray[np.uint8], box: tuple[int, int, int, int]) -> tuple[Array, int, int]:
+def _coverage(
+    colour: NDArray[np.uint8], blob: NDArray[np.uint8], box: tuple[int, int, int, int]
+) -> tuple[Array, int, int]:
     """Per-pixel marker coverage in a window around the blob, from local background colour."""
     x, y, w, h = box
     pad = 3
@@ -100,7 +104,9 @@ def _coverage(colour: NDArray[np.uint8], blob: NDArray[np.uint8], box: tuple[int
     return alpha, x0, y0
 
 
-def locate_in_frame(frame: DepthColourFrame, cfg: MarkerConfig) -> tuple[Array, tuple[float, float], int]:
+def locate_in_frame(
+    frame: DepthColourFrame, cfg: MarkerConfig
+) -> tuple[Array, tuple[float, float], int]:
     """(marker centre in mm, sub-pixel centroid, valid depth pixels) for one frame."""
     blob, x, y, w, h = _blob(frame, cfg)
     alpha, x0, y0 = _coverage(frame.colour, blob, (x, y, w, h))

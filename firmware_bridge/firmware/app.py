@@ -9,7 +9,8 @@ feed_watchdog() and reset_reason(). MicroPython-compatible.
 import struct
 
 try:
-    from uscal.firmware_bridge.firmware import framing, messages as m
+    from uscal.firmware_bridge.firmware import framing
+    from uscal.firmware_bridge.firmware import messages as m
 except ImportError:  # on the board the modules sit flat in the filesystem
     import framing
     import messages as m

@@ -11,7 +11,9 @@ from app import Firmware
 
 class BoardHal:
     def __init__(self):
-        self.buttons = [machine.Pin(p, machine.Pin.IN, machine.Pin.PULL_UP) for p in pins.BUTTON_PINS]
+        self.buttons = [
+            machine.Pin(p, machine.Pin.IN, machine.Pin.PULL_UP) for p in pins.BUTTON_PINS
+        ]
         self.holes = (
             [machine.Pin(p, machine.Pin.IN, machine.Pin.PULL_UP) for p in pins.CAMERA_HOLE_PINS],
             [machine.Pin(p, machine.Pin.IN, machine.Pin.PULL_UP) for p in pins.PROBE_HOLE_PINS],

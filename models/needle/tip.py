@@ -42,15 +42,22 @@ def sample(image: Array, points: Array) -> Array:
     y = np.clip(points[:, 1], 0, h - 1.001)
     x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
     fx, fy = x - x0, y - y0
-    return (
+    return np.asarray(
         image[y0, x0] * (1 - fx) * (1 - fy)
         + image[y0, x0 + 1] * fx * (1 - fy)
         + image[y0 + 1, x0] * (1 - fx) * fy
-        + image[y0 + 1, x0 + 1] * fx * fy
+        + image[y0 + 1, x0 + 1] * fx * fy,
+        dtype=np.float64,
     )
 
 
-def orient(direction: Array, centre: Array, ends: tuple[Array, Array], shape: tuple[int, int], insertion: str) -> Array:
+def orient(
+    direction: Array,
+    centre: Array,
+    ends: tuple[Array, Array],
+    shape: tuple[int, int],
+    insertion: str,
+) -> Array:
     """The insertion direction: pointing from the entry end toward the tip."""
     if insertion == "left":
         return direction if direction[0] >= 0 else -direction
@@ -65,11 +72,16 @@ def orient(direction: Array, centre: Array, ends: tuple[Array, Array], shape: tu
     return direction if border_distance(start) <= border_distance(end) else -direction
 
 
-def tip_from_mask(image: Array, mask: NDArray[np.uint8], insertion: str, min_length_px: float = 15.0) -> TipResult:
+def tip_from_mask(
+    image: Array, mask: NDArray[np.uint8], insertion: str, min_length_px: float = 15.0
+) -> TipResult:
     """Line fit on the largest needle component, the tip end, and its sub-pixel refinement."""
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
-        return TipResult(False, reason="no needle in the image: is the sink full and the needle in the image plane?")
+        return TipResult(
+            False,
+            reason="no needle in the image: is the sink full and the needle in the image plane?",
+        )
     areas = stats[1:, cv2.CC_STAT_AREA]
     order = np.argsort(areas)[::-1]
     label = int(order[0]) + 1
@@ -84,7 +96,9 @@ def tip_from_mask(image: Array, mask: NDArray[np.uint8], insertion: str, min_len
     if length < min_length_px:
         return TipResult(False, reason=f"needle-like echo only {length:.0f} px long: not a needle")
     if len(order) > 1 and areas[order[1]] > 0.5 * areas[order[0]]:
-        return TipResult(False, reason="two needle-like echoes: remove the second object or reflector")
+        return TipResult(
+            False, reason="two needle-like echoes: remove the second object or reflector"
+        )
     c = c + recentre_across(image, c, d, float(along.min()), float(along.max()))
     ends = (c + d * along.min(), c + d * along.max())
     d = orient(d, c, ends, image.shape, insertion)
@@ -117,9 +131,7 @@ def refine_along_axis(image: Array, c: Array, d: Array, s_end: float) -> float:
     """Where the axial echo profile falls to half the shaft's level, near `s_end`."""
     s = np.arange(s_end - 20.0, s_end + 8.0, 0.1)
     n = np.array([-d[1], d[0]])
-    profile = np.mean(
-        [sample(image, c + np.outer(s, d) + k * n) for k in (-0.5, 0.0, 0.5)], axis=0
-    )
+    profile = np.mean([sample(image, c + np.outer(s, d) + k * n) for k in (-0.5, 0.0, 0.5)], axis=0)
     shaft = float(np.median(profile[(s >= s_end - 14) & (s <= s_end - 4)]))
     background = float(np.median(profile[s >= s_end + 4])) if (s >= s_end + 4).any() else 0.0
     half = background + 0.5 * (shaft - background)
