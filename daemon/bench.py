@@ -25,9 +25,9 @@ def _pairs(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     side = int(np.ceil(np.sqrt(n)))
     grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), axis=-1).reshape(-1, 2)[:n]
     cell = np.array([240.0, 240.0]) / side  # a jittered grid: no two tips closer than 1 px
-    img = (grid + rng.uniform(0.1, 0.9, (n, 2))) * cell - [120.0, 0.0]
+    img = (grid + rng.uniform(0.25, 0.75, (n, 2))) * cell - [120.0, 0.0]
     cam = apply(T_cp @ SEED_T_PROBE_FROM_IMAGE, img) + rng.normal(0, 0.5, (n, 3))
-    return img + rng.normal(0, 0.75, img.shape), cam, T_cp
+    return img + np.clip(rng.normal(0, 0.75, img.shape), -1, 1), cam, T_cp
 
 
 def _time(fn: Any, repeats: int) -> float:
