@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 from uscal.firmware_bridge.firmware import messages as m
@@ -22,18 +24,30 @@ async def _wait_for(predicate, timeout: float = 5.0) -> bool:  # type: ignore[no
     return False
 
 
+@contextlib.asynccontextmanager
+async def linked(
+    tmp_path: Path, sink: Sink | None = None, holes: tuple[int, int] = (0, 0), **link_args: float
+) -> AsyncIterator[tuple[SimMcu, McuLink, list[McuEvent]]]:
+    """A simulated board on a pty and a connected host link that records its events."""
+    mcu = SimMcu(tmp_path / "mcu", sink or Sink(0.2), holes).start()
+    events: list[McuEvent] = []
+    link = McuLink(str(tmp_path / "mcu"), events.append, **link_args)
+    task = asyncio.create_task(link.run())
+    try:
+        assert await link.wait_connected(5)
+        yield mcu, link, events
+    finally:
+        task.cancel()
+        mcu.stop()
+
+
 def _buttons(events: list[McuEvent]) -> list[tuple[int, ...]]:
     return [e.fields for e in events if isinstance(e, Message) and e.type == m.BUTTON]
 
 
 def test_presses_arrive_once_and_unplug_replug_recovers(tmp_path: Path) -> None:
     async def scenario() -> None:
-        mcu = SimMcu(tmp_path / "mcu", Sink(0.2), (1, 2)).start()
-        events: list[McuEvent] = []
-        link = McuLink(str(tmp_path / "mcu"), events.append, heartbeat_timeout_s=1.0)
-        task = asyncio.create_task(link.run())
-        try:
-            assert await link.wait_connected(5)
+        async with linked(tmp_path, holes=(1, 2), heartbeat_timeout_s=1.0) as (mcu, link, events):
             mcu.press(m.BUTTON_CAPTURE, 0.05)
             assert await _wait_for(lambda: len(_buttons(events)) == 1)
             mcu.press(m.BUTTON_CALIBRATE, 1.0)  # a long press
@@ -61,21 +75,13 @@ def test_presses_arrive_once_and_unplug_replug_recovers(tmp_path: Path) -> None:
             assert len(_buttons(events)) == 3
             states = [e.up for e in events if isinstance(e, LinkState)]
             assert states == [True, False, True]
-        finally:
-            task.cancel()
-            mcu.stop()
 
     asyncio.run(scenario())
 
 
 def test_lost_acks_are_retransmitted_without_double_delivery(tmp_path: Path) -> None:
     async def scenario() -> None:
-        mcu = SimMcu(tmp_path / "mcu", Sink(0.2)).start()
-        events: list[McuEvent] = []
-        link = McuLink(str(tmp_path / "mcu"), events.append)
-        task = asyncio.create_task(link.run())
-        try:
-            assert await link.wait_connected(5)
+        async with linked(tmp_path) as (mcu, link, events):
             original = link._write
             dropped: list[Message] = []
 
@@ -91,9 +97,6 @@ def test_lost_acks_are_retransmitted_without_double_delivery(tmp_path: Path) -> 
             assert await _wait_for(lambda: not mcu.firmware.pending)  # type: ignore[union-attr]
             assert len(_buttons(events)) == 1
             assert link.duplicates_dropped >= 2
-        finally:
-            task.cancel()
-            mcu.stop()
 
     asyncio.run(scenario())
 
@@ -121,19 +124,11 @@ def test_firmware_stops_the_pump_when_the_host_goes_silent(tmp_path: Path) -> No
 
 def test_garbage_on_the_line_is_counted_and_the_link_stays_up(tmp_path: Path) -> None:
     async def scenario() -> None:
-        mcu = SimMcu(tmp_path / "mcu", Sink(0.2)).start()
-        events: list[McuEvent] = []
-        link = McuLink(str(tmp_path / "mcu"), events.append)
-        task = asyncio.create_task(link.run())
-        try:
-            assert await link.wait_connected(5)
+        async with linked(tmp_path) as (mcu, link, events):
             mcu.hal.write(b"\x00garbage\xff\x13\x37\x00" + bytes(range(1, 200)) + b"\x00")
             mcu.press(m.BUTTON_CAPTURE, 0.05)
             assert await _wait_for(lambda: len(_buttons(events)) == 1)
             assert link.decoder.bad_frames >= 2
             assert link.connected
-        finally:
-            task.cancel()
-            mcu.stop()
 
     asyncio.run(scenario())
