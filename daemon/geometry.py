@@ -48,15 +48,6 @@ class RigGeometry:
         )
         return T
 
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "schema": SCHEMA,
-            "name": self.name,
-            "camera_bracket": {"holes_mm": [list(h) for h in self.camera_holes_mm]},
-            "probe_bracket": {"holes_mm": [list(h) for h in self.probe_holes_mm]},
-            "nominal": {"camera_from_probe_mm": list(self.camera_from_probe_mm)},
-        }
-
 
 def _triples(value: Any, where: str) -> tuple[tuple[float, float, float], ...]:
     if not isinstance(value, list) or not value:

@@ -4,9 +4,10 @@ MCU events arrive from the link; captures run the camera and the US grabber in w
 threads; pairs are committed to SQLite before they are acknowledged; the solve runs in a
 worker thread; the result is published or refused against the configured limits.
 
-States: idle -> collecting -> solving -> published | rejected, and fault while a device
-the next step needs is missing. A rejected solve returns to collecting with the outlier
-points dropped, so the operator can retake exactly those.
+States: idle -> collecting (-> capturing) -> solving -> published -> idle, and fault while a
+device the next step needs is missing. A refused solve is an event, not a state: the session
+returns to collecting with the outlier points dropped, so the operator can retake exactly
+those (DESIGN.md's `rejected -> idle` would make the operator start over).
 """
 
 from __future__ import annotations
@@ -47,7 +48,6 @@ class State(StrEnum):
     CAPTURING = "capturing"
     SOLVING = "solving"
     PUBLISHED = "published"
-    REJECTED = "rejected"
     FAULT = "fault"
 
 
@@ -104,7 +104,6 @@ class Daemon:
         self.level: int | None = None
         self.last_message = "starting"
         self.last_calibration: dict[str, Any] | None = store.current()
-        self.published = asyncio.Event()
         self._level_changed = asyncio.Event()
         self.pump_fault: str | None = None
         self._busy = False
@@ -478,7 +477,6 @@ class Daemon:
             calibration=cal_id,
         )
         await self._led(m.LED_DONE)
-        self.published.set()
         self.state = State.IDLE
 
 

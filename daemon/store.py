@@ -168,12 +168,3 @@ class Store:
             "SELECT c.payload FROM current JOIN calibrations c ON c.id = current.calibration_id"
         )
         return json.loads(rows[0][0]) if rows else None
-
-    def history(self, limit: int = 20) -> list[tuple[str, float]]:
-        rows = self._read(
-            "SELECT id, created FROM calibrations ORDER BY created DESC LIMIT ?", (limit,)
-        )
-        return [(str(a), float(b)) for a, b in rows]
-
-    def integrity_ok(self) -> bool:
-        return bool(self._read("PRAGMA integrity_check")[0][0] == "ok")

@@ -45,7 +45,6 @@ class FrameDecoder:
         self._buffer = bytearray()
         self._overflow = False
         self.bad_frames = 0
-        self.good_frames = 0
 
     def feed(self, data: bytes) -> list[bytes]:
         out: list[bytes] = []
@@ -63,7 +62,6 @@ class FrameDecoder:
                 if payload is None:
                     self.bad_frames += 1
                 else:
-                    self.good_frames += 1
                     out.append(payload)
             self._buffer.clear()
             self._overflow = False

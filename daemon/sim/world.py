@@ -8,7 +8,7 @@ pixels and, through the true transforms, in the camera frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,7 +55,6 @@ class SimWorld:
     crop: tuple[int, int, int, int] = US_CROP
     origin_px: tuple[float, float] = US_ORIGIN_PX
     grab_size: tuple[int, int] = US_GRAB_SIZE
-    extra: dict[str, float] = field(default_factory=dict)
 
     @property
     def T_camera_from_probe(self) -> Array:

@@ -30,9 +30,6 @@ class VirtualHal:
         self.led_history: list[int] = []
         self.pump = m.PUMP_STOP
         self.fd: int | None = None
-        self.rx_bytes = 0
-        self.tx_bytes = 0
-        self.watchdog_fed = 0.0
         self._t0 = time.monotonic()
 
     def ticks_ms(self) -> int:
@@ -62,7 +59,6 @@ class VirtualHal:
             data = os.read(self.fd, 512)
         except (BlockingIOError, OSError):
             return b""
-        self.rx_bytes += len(data)
         return data
 
     def write(self, data: bytes) -> None:
@@ -70,10 +66,10 @@ class VirtualHal:
             return
         # Like USB CDC with no host reading: what does not fit is lost.
         with contextlib.suppress(BlockingIOError, OSError):
-            self.tx_bytes += os.write(self.fd, data)
+            os.write(self.fd, data)
 
     def feed_watchdog(self) -> None:
-        self.watchdog_fed = time.monotonic()
+        """Nothing bites in the simulator; the board's machine.WDT is in main.py."""
 
     def reset_reason(self) -> int:
         return m.RESET_POWER_ON

@@ -24,16 +24,6 @@ class TipResult:
     confidence: float = 0.0
     reason: str = ""
 
-    def to_dict(self) -> dict[str, object]:
-        return {
-            "found": self.found,
-            "tip_u": None if self.tip is None else self.tip[0],
-            "tip_v": None if self.tip is None else self.tip[1],
-            "direction": None if self.direction is None else list(self.direction),
-            "confidence": self.confidence,
-            "reason": self.reason,
-        }
-
 
 def sample(image: Array, points: Array) -> Array:
     """Bilinear samples of `image` at N x 2 (col, row) points (edges clamped)."""
@@ -53,7 +43,6 @@ def sample(image: Array, points: Array) -> Array:
 
 def orient(
     direction: Array,
-    centre: Array,
     ends: tuple[Array, Array],
     shape: tuple[int, int],
     insertion: str,
@@ -101,7 +90,7 @@ def tip_from_mask(
         )
     c = c + recentre_across(image, c, d, float(along.min()), float(along.max()))
     ends = (c + d * along.min(), c + d * along.max())
-    d = orient(d, c, ends, image.shape, insertion)
+    d = orient(d, ends, image.shape, insertion)
     s_end = float(((pts - c) @ d).max())
     tip_s = refine_along_axis(image, c, d, s_end)
     tip = c + d * tip_s
