@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from uscal.daemon import __version__
-from uscal.daemon.config import Config, ConfigError, load_config, sim_config
+from uscal.daemon.config import Config, ConfigError, load_config
 
 log = logging.getLogger("uscal")
 
@@ -107,7 +107,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from uscal.daemon.runner import run_sim
 
     base = load_config(args.config) if args.config else Config()
-    config = sim_config(base)
+    config = base  # run_sim puts every backend on the simulated rig
     if args.seed is not None:
         config = config.replace("sim", seed=args.seed)
     config = config.replace("zenoh", listen=args.listen or ["tcp/127.0.0.1:7447"])
