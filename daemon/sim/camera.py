@@ -52,7 +52,6 @@ class SimCamera:
         tip = w.tip_camera()
         if self.sink is not None and self.sink.wet:
             tip = tip + REFRACTION_SHIFT_MM
-        ys, xs = np.mgrid[0 : K.height, 0 : K.width].astype(np.float64)
         colour = np.empty((K.height, K.width, 3))
         colour[:] = FLOOR_BGR
         depth = np.full((K.height, K.width), w.floor_mm)
@@ -69,7 +68,7 @@ class SimCamera:
         depth = np.where(shaft > 128, tip[2] + 2.0, depth)
 
         if self.visible:
-            coverage, surface = self._marker(tip, xs, ys)
+            coverage, surface = self._marker(tip, depth.shape)
             colour = colour * (1 - coverage[..., None]) + MARKER_BGR * coverage[..., None]
             inside = coverage > 0.5
             depth = np.where(inside, surface, depth)
@@ -90,24 +89,29 @@ class SimCamera:
         )
 
     def _marker(
-        self, centre: NDArray[np.float64], xs: NDArray[np.float64], ys: NDArray[np.float64]
+        self, centre: NDArray[np.float64], shape: tuple[int, ...]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Pixel coverage of the marker sphere (4x4 supersampled) and its surface depth."""
+        """Pixel coverage of the marker sphere (4x4 supersampled) and its surface depth.
+
+        Both are worked out only in a window around the marker; outside it the coverage is 0
+        and the surface (used only where the coverage is above 0.5) is left at the centre depth.
+        """
         K = self.world.intrinsics
         r = self.world.marker_radius_mm
         cx, cy = K.project(centre)
         z = float(centre[2])
         r_px = K.fx * r / z
-        coverage = np.zeros_like(xs)
         x0, x1 = int(cx - r_px - 2), int(cx + r_px + 3)
         y0, y1 = int(cy - r_px - 2), int(cy + r_px + 3)
+        win_y, win_x = np.mgrid[y0:y1, x0:x1].astype(np.float64)
         sub = (np.arange(4) + 0.5) / 4 - 0.5
-        win_x, win_y = xs[y0:y1, x0:x1], ys[y0:y1, x0:x1]
         acc = np.zeros_like(win_x)
         for dy in sub:
             for dx in sub:
                 acc += ((win_x + dx - cx) ** 2 + (win_y + dy - cy) ** 2) <= r_px**2
+        coverage = np.zeros(shape[:2])
         coverage[y0:y1, x0:x1] = acc / 16.0
-        rho_mm = np.hypot(xs - cx, ys - cy) * z / K.fx
-        surface = z - np.sqrt(np.clip(r**2 - rho_mm**2, 0.0, None))
+        rho_mm = np.hypot(win_x - cx, win_y - cy) * z / K.fx
+        surface = np.full(shape[:2], z)
+        surface[y0:y1, x0:x1] = z - np.sqrt(np.clip(r**2 - rho_mm**2, 0.0, None))
         return coverage, surface
