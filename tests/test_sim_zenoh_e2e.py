@@ -20,6 +20,12 @@ from uscal.daemon.sim.world import make_world
 SCHEMA = Path(__file__).parent.parent / "daemon" / "schemas" / "calibration.schema.json"
 
 
+def _sim_command(port: int, *extra: str) -> list[str]:
+    """`uscal sim --points 10` on a loopback port, as the README's quick start runs it."""
+    cli = [sys.executable, "-m", "uscal.daemon.cli", "sim", "--points", "10"]
+    return [*cli, "--listen", f"tcp/127.0.0.1:{port}", *extra]
+
+
 def _session(port: int) -> zenoh.Session:
     conf = {
         "mode": "peer",
@@ -33,24 +39,11 @@ def _session(port: int) -> zenoh.Session:
 def test_sim_publishes_to_subscriber_and_late_joiner_gets_it(tmp_path: Path, port: int) -> None:
     seed = 7
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "uscal.daemon.cli",
-            "sim",
-            "--points",
-            "10",
-            "--seed",
-            str(seed),
-            "--serve",
-            "--json",
-            "--listen",
-            f"tcp/127.0.0.1:{port}",
-            "--rig-id",
-            "test-rig",
-            "--state-dir",
-            str(tmp_path / "state"),
-        ],
+        _sim_command(
+            port,
+            *("--seed", str(seed), "--serve", "--json", "--rig-id", "test-rig"),
+            *("--state-dir", str(tmp_path / "state")),
+        ),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -105,16 +98,7 @@ def test_sim_publishes_to_subscriber_and_late_joiner_gets_it(tmp_path: Path, por
 @pytest.mark.slow
 def test_quick_start_sim_command_exits_zero(tmp_path: Path, port: int) -> None:
     out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "uscal.daemon.cli",
-            "sim",
-            "--points",
-            "10",
-            "--listen",
-            f"tcp/127.0.0.1:{port}",
-        ],
+        _sim_command(port),
         capture_output=True,
         text=True,
         timeout=180,
