@@ -1,4 +1,8 @@
-"""`uscal bench solve`: solver timings for 10, 100 and 1000 pairs, written to a file."""
+"""`uscal bench ...`: measurements written to files in an output folder.
+
+`solve`: solver timings for 10, 100 and 1000 pairs. `fuzz`: mutated MCU frames through the
+host decoder (crashes, throughput).
+"""
 
 from __future__ import annotations
 
@@ -14,6 +18,7 @@ import numpy as np
 from uscal.daemon.calibration import solve
 from uscal.daemon.calibration.models import apply
 from uscal.daemon.sim.world import SEED_T_PROBE_FROM_IMAGE
+from uscal.firmware_bridge.fuzz import fuzz_decoder
 
 SIZES = (10, 100, 1000)
 
@@ -57,12 +62,32 @@ def bench_solve(out_dir: Path) -> str:
         }
         row["auto+bootstrap200"] = _time(partial(run, "auto", bootstrap=200), 1)
         results["sizes"][str(n)] = row
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "solve.json"
-    path.write_text(json.dumps(results, indent=2))
+    path = _write(out_dir, "solve.json", results)
     lines = [f"solver timings (ms), written to {path}"]
     lines += [
         f"  {n:>5} pairs: " + ", ".join(f"{k} {v:.1f}" for k, v in row.items())
         for n, row in results["sizes"].items()
     ]
     return "\n".join(lines)
+
+
+def _write(out_dir: Path, name: str, results: dict[str, Any]) -> Path:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / name
+    path.write_text(json.dumps(results, indent=2))
+    return path
+
+
+def bench_fuzz(out_dir: Path, frames: int, seed: int) -> str:
+    """Mutated frames through the host decoder: crashes (must be 0) and frames per second."""
+    result = fuzz_decoder(frames, seed)
+    results: dict[str, Any] = {"machine": platform.machine(), "python": platform.python_version()}
+    results |= result.to_dict()
+    path = _write(out_dir, "fuzz.json", results)
+    return (
+        f"fuzz: {result.frames} mutated frames in {result.seconds:.1f} s "
+        f"({result.frames_per_s:,.0f} frames/s), {result.crashes} crashes, "
+        f"{result.bad_frames} bad frames dropped, {result.mutated_passed_crc} mutated frames "
+        f"passed the CRC ({result.protocol_errors} of all payloads refused as messages); "
+        f"written to {path}"
+    )

@@ -1,9 +1,10 @@
-"""The `uscal` command line: run, sim, watch, solve, bench."""
+"""The `uscal` command line: run, sim, watch, solve, mcu, bench."""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import logging
 import sys
@@ -78,9 +79,23 @@ def _parser() -> argparse.ArgumentParser:
     solve.add_argument("--bootstrap", type=int, default=200, help="bootstrap rounds (0: none)")
     solve.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
+    mcu = sub.add_parser("mcu", help="the rig board: flash its firmware, watch its traffic")
+    mcu_sub = mcu.add_subparsers(dest="mcu_command", required=True)
+    monitor = mcu_sub.add_parser("monitor", help="print decoded traffic (stop the daemon first)")
+    monitor.add_argument("--port", default="/dev/uscal-mcu", help="serial port of the board")
+    monitor.add_argument("--heartbeats", action="store_true", help="show heartbeats too")
+    monitor.add_argument("--seconds", type=float, default=0.0, help="stop after S s (0: never)")
+    flash = mcu_sub.add_parser("flash", help="copy the firmware to the board with mpremote")
+    flash.add_argument("--port", default="/dev/uscal-mcu", help="serial port of the board")
+    flash.add_argument("--dry-run", action="store_true", help="print the mpremote commands")
+
     bench = sub.add_parser("bench", help="benchmarks; results go to a file")
-    bench.add_argument("what", choices=("solve",))
+    bench.add_argument("what", choices=("solve", "fuzz"))
     bench.add_argument("--out", type=Path, default=Path("bench-results"), help="output folder")
+    bench.add_argument(
+        "--frames", type=int, default=1_000_000, help="fuzz: mutated frames (default 1e6)"
+    )
+    bench.add_argument("--seed", type=int, default=1, help="fuzz: random seed")
     return p
 
 
@@ -127,6 +142,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return asyncio.run(run_hardware(load_config(args.config)))
 
 
+def _cmd_mcu(args: argparse.Namespace) -> int:
+    if args.mcu_command == "monitor":
+        from uscal.firmware_bridge.monitor import monitor
+
+        with contextlib.suppress(KeyboardInterrupt):
+            asyncio.run(monitor(args.port, sys.stdout, args.heartbeats, args.seconds))
+        return 0
+    from uscal.firmware_bridge.flash import FlashError, flash
+
+    try:
+        flash(args.port, sys.stdout, args.dry_run)
+    except FlashError as exc:
+        print(f"uscal mcu flash: {exc}", file=sys.stderr)
+        return 4
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     _setup_logging(args.verbose)
@@ -135,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_solve(args)
         if args.command == "sim":
             return _cmd_sim(args)
+        if args.command == "mcu":
+            return _cmd_mcu(args)
         if args.command == "run":
             return _cmd_run(args)
         if args.command == "watch":
@@ -144,9 +178,12 @@ def main(argv: list[str] | None = None) -> int:
                 args.connect or ["tcp/127.0.0.1:7447"], args.rig_id, args.count, args.timeout
             )
         if args.command == "bench":
-            from uscal.daemon.bench import bench_solve
+            from uscal.daemon import bench
 
-            print(bench_solve(args.out))
+            if args.what == "fuzz":
+                print(bench.bench_fuzz(args.out, args.frames, args.seed))
+            else:
+                print(bench.bench_solve(args.out))
             return 0
     except ConfigError as exc:
         print(f"uscal: config error: {exc}", file=sys.stderr)

@@ -45,6 +45,7 @@ class LinkState:
 
 
 McuEvent = Message | LinkState
+Traffic = Callable[[str, Message], None]  # direction ("->" to the MCU, "<-" from it), message
 
 
 class McuLink:
@@ -54,11 +55,13 @@ class McuLink:
         on_event: Callable[[McuEvent], None],
         baud: int = 115200,
         heartbeat_timeout_s: float = 2.0,
+        on_traffic: Traffic | None = None,
     ) -> None:
         self.port = port
         self.baud = baud
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.on_event = on_event
+        self.on_traffic = on_traffic
         self.decoder = FrameDecoder()
         self._serial: serial.Serial | None = None
         self._seq = 0
@@ -136,6 +139,8 @@ class McuLink:
     def _write(self, msg: Message) -> None:
         if self._serial is None:
             return
+        if self.on_traffic is not None:
+            self.on_traffic("->", msg)
         try:
             self._serial.write(encode_frame(encode_message(msg)))
         except (serial.SerialException, OSError) as exc:
@@ -202,6 +207,8 @@ class McuLink:
                 log.warning("bad message from MCU dropped: %s", exc)
                 continue
             self._last_rx = time.monotonic()
+            if self.on_traffic is not None:
+                self.on_traffic("<-", msg)
             self._dispatch(msg)
 
     def _dispatch(self, msg: Message) -> None:

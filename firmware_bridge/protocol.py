@@ -1,6 +1,6 @@
 """Host side of the wire format: typed messages and their encoding.
 
-Framing uses the `cobs` package and `binascii.crc_hqx` (CRC-16/CCITT-FALSE); the firmware
+Framing uses the `cobs` package and `binascii.crc_hqx` (inverted: CRC-16/GENIBUS); the firmware
 has its own MicroPython implementation, and the tests check both against the same vectors.
 """
 
@@ -19,8 +19,13 @@ class ProtocolError(ValueError):
     """A frame that decoded but does not make a valid message."""
 
 
+def crc16(payload: bytes) -> int:
+    """CRC-16/GENIBUS: CCITT-FALSE (what crc_hqx computes from 0xFFFF) inverted."""
+    return binascii.crc_hqx(payload, 0xFFFF) ^ 0xFFFF
+
+
 def encode_frame(payload: bytes) -> bytes:
-    crc = binascii.crc_hqx(payload, 0xFFFF)
+    crc = crc16(payload)
     return bytes(cobs.encode(payload + crc.to_bytes(2, "big"))) + b"\x00"
 
 
@@ -33,7 +38,7 @@ def decode_block(block: bytes) -> bytes | None:
     if len(raw) < 4:  # type, seq, crc
         return None
     payload, crc = raw[:-2], int.from_bytes(raw[-2:], "big")
-    return payload if binascii.crc_hqx(payload, 0xFFFF) == crc else None
+    return payload if crc16(payload) == crc else None
 
 
 class FrameDecoder:
@@ -104,7 +109,52 @@ TYPE_NAMES = {
     m.PUMP: "pump",
     m.LED: "led",
     m.REQUEST_STATE: "request_state",
+    m.SERVICE: "service",
 }
+
+_ENUMS: dict[str, tuple[str, ...] | dict[int, str]] = {
+    "button": m.BUTTON_NAMES,
+    "press": m.PRESS_NAMES,
+    "level": m.LEVEL_NAMES,
+    "pump": m.PUMP_NAMES,
+    "reason": m.PUMP_REASON_NAMES,
+    "pattern": m.LED_NAMES,
+    "reset": m.RESET_NAMES,
+}
+FIELD_NAMES: dict[int, tuple[str, ...]] = {
+    m.HELLO: ("protocol", "fw_major", "fw_minor", "reset"),
+    m.HOST_HELLO: ("protocol",),
+    m.HEARTBEAT: ("uptime_ms", "pump"),
+    m.ACK: ("acked_seq",),
+    m.BUTTON: ("button", "press", "counter"),
+    m.BRACKET: ("camera_hole", "probe_hole"),
+    m.LEVEL: ("level",),
+    m.PUMP_STATE: ("pump", "reason"),
+    m.ERROR: ("code",),
+    m.PUMP: ("pump",),
+    m.LED: ("pattern",),
+    m.REQUEST_STATE: (),
+    m.SERVICE: (),
+}
+
+
+def describe(msg: Message) -> str:
+    """One readable line: `button seq 5 button=capture press=short counter=3`."""
+    parts = [msg.name, f"seq {msg.seq}"]
+    for name, value in zip(FIELD_NAMES.get(msg.type, ()), msg.fields, strict=False):
+        names = _ENUMS.get(name)
+        if isinstance(names, dict):
+            shown = names.get(value, str(value))
+        elif names is not None and value < len(names):
+            shown = names[value]
+        elif name.endswith("_hole") and value == m.HOLE_NONE:
+            shown = "none"
+        else:
+            shown = str(value)
+        parts.append(f"{name}={shown}")
+    if msg.text:
+        parts.append(repr(msg.text))
+    return " ".join(parts)
 
 
 def encode_message(msg: Message) -> bytes:

@@ -15,15 +15,31 @@ from uscal.firmware_bridge.firmware import messages as m
 from uscal.firmware_bridge.protocol import FrameDecoder, Message, ProtocolError
 
 # Reference vectors (payload, frame on the wire), checked by hand: COBS blocks and
-# CRC-16/CCITT-FALSE as binascii.crc_hqx(payload, 0xFFFF) computes it.
+# CRC-16/GENIBUS, i.e. binascii.crc_hqx(payload, 0xFFFF) ^ 0xFFFF (0xef60 -> 0x109f).
 VECTORS = [
-    (b"\x10\x01\x01\x01\x00\x01", bytes.fromhex("05100101010401ef6000")),
-    (b"\x03\x07\x00\x00\x01\xf4\x00", bytes.fromhex("030307010301f403093800")),
+    (b"\x10\x01\x01\x01\x00\x01", bytes.fromhex("05100101010401109f00")),
+    (b"\x03\x07\x00\x00\x01\xf4\x00", bytes.fromhex("030307010301f403f6c700")),
 ]
 
 
 def test_crc_check_value() -> None:
-    assert framing.crc16_ccitt(b"123456789") == 0x29B1
+    # The catalogue's check value of CRC-16/GENIBUS, on both sides.
+    assert framing.crc16(b"123456789") == protocol.crc16(b"123456789") == 0xD64E
+
+
+@given(st.binary(max_size=300))
+def test_firmware_crc_matches_the_host_crc(data: bytes) -> None:
+    assert framing.crc16(data) == protocol.crc16(data)
+
+
+@pytest.mark.parametrize("msg_index", range(8))
+def test_a_trailing_zero_byte_does_not_pass_the_crc(msg_index: int) -> None:
+    # COBS 0x01 before the delimiter decodes to one extra trailing zero: with a plain
+    # CCITT-FALSE CRC (no final inversion) such a frame would still check.
+    from uscal.firmware_bridge.fuzz import SEED_MESSAGES
+
+    frame = protocol.encode_frame(protocol.encode_message(SEED_MESSAGES[msg_index]))
+    assert FrameDecoder().feed(frame[:-1] + b"\x01\x00") == []
 
 
 @pytest.mark.parametrize(("payload", "frame"), VECTORS)

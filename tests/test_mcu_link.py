@@ -94,7 +94,7 @@ def test_lost_acks_are_retransmitted_without_double_delivery(tmp_path: Path) -> 
             link._write = drop_acks  # type: ignore[method-assign]
             mcu.press(m.BUTTON_CAPTURE, 0.05)
             assert await _wait_for(lambda: len(dropped) == 3)
-            assert await _wait_for(lambda: not mcu.firmware.pending)  # type: ignore[union-attr]
+            assert await _wait_for(lambda: mcu.firmware.in_flight is None)  # type: ignore[union-attr]
             assert len(_buttons(events)) == 1
             assert link.duplicates_dropped >= 2
 

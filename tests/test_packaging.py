@@ -55,7 +55,7 @@ def test_wheel_installs_into_a_clean_venv_and_imports(tmp_path: Path) -> None:
             str(py),
             "-c",
             "import uscal.daemon, uscal.daemon.config, uscal.firmware_bridge.firmware.framing as f;"
-            "print(uscal.daemon.__version__, hex(f.crc16_ccitt(b'123456789')))",
+            "print(uscal.daemon.__version__, hex(f.crc16(b'123456789')))",
         ],
         capture_output=True,
         text=True,
@@ -63,7 +63,7 @@ def test_wheel_installs_into_a_clean_venv_and_imports(tmp_path: Path) -> None:
         cwd=tmp_path,
     )
     assert probe.returncode == 0, probe.stderr
-    assert probe.stdout.split() == ["0.1.0", "0x29b1"]
+    assert probe.stdout.split() == ["0.1.0", "0xd64e"]
     missing = subprocess.run(
         [str(py), "-c", "import daemon"], capture_output=True, text=True, cwd=tmp_path
     )

@@ -2,17 +2,19 @@
 
 `Firmware.poll()` runs one non-blocking step; `main.py` calls it in a loop on the board and
 the simulator calls it on a virtual HAL. The HAL provides ticks_ms, button_pressed(i),
-hole_pins(bracket), level_switches(), set_pump(cmd), set_led(pattern), read(), write(data),
-feed_watchdog() and reset_reason(). MicroPython-compatible.
+hole_pins(bracket), level_switches(), set_pump(cmd), set_led(pattern) (the pattern changed),
+led_pin(on) (the LED's level, blinking per led.py), read(), write(data), feed_watchdog() and
+reset_reason(). MicroPython-compatible.
 """
 
 import struct
 
 try:
-    from uscal.firmware_bridge.firmware import framing
+    from uscal.firmware_bridge.firmware import framing, led
     from uscal.firmware_bridge.firmware import messages as m
 except ImportError:  # on the board the modules sit flat in the filesystem
     import framing
+    import led
     import messages as m
 
 DEBOUNCE_MS = 20
@@ -21,6 +23,7 @@ LONG_PRESS_MS = 800
 VERY_LONG_PRESS_MS = 3000
 HEARTBEAT_MS = 500
 RETRANSMIT_MS = 150
+OUTBOX_MAX = 8  # reliable events waiting behind the one in flight
 HOST_SILENT_MS = 3000
 PUMP_MAX_MS = 120000
 DRY_OVERRUN_MS = 1500
@@ -55,7 +58,10 @@ class Firmware:
         self.now = now
         self.reader = framing.FrameReader()
         self.seq = 0
-        self.pending = {}  # seq -> [payload, last_sent_ms]
+        # Reliable events go one at a time (a window of one), so the host sees them in order
+        # and a retransmission can only repeat the event it saw last.
+        self.in_flight = None  # [seq, payload, last_sent_ms]
+        self.outbox = []  # (kind, fields) waiting for the one in flight
         self.host_seen = None
         self.last_host_seq = None
         self.last_heartbeat = now
@@ -67,9 +73,12 @@ class Firmware:
         self.pump = m.PUMP_STOP
         self.pump_since = now
         self.dry_since = None
+        self.service_requested = False  # main.py reboots into service mode when set
         self.led = m.LED_IDLE
+        self.led_lit = led.is_on(self.led, 0)
         hal.set_pump(m.PUMP_STOP)
         hal.set_led(self.led)
+        hal.led_pin(self.led_lit)
         self.send_hello()
 
     # -- inputs ---------------------------------------------------------------------------
@@ -91,13 +100,26 @@ class Firmware:
         self.seq = (self.seq + 1) & 0xFF
         return self.seq
 
-    def send(self, kind, fields=(), reliable=False):
+    def send(self, kind, fields=()):
         seq = self._next_seq()
         fmt = m.BODY_FORMATS[kind]
         payload = bytes([kind, seq]) + (struct.pack(fmt, *fields) if fmt else b"")
         self.hal.write(framing.encode_frame(payload))
-        if reliable:
-            self.pending[seq] = [payload, self.now]
+        return seq, payload
+
+    def send_reliable(self, kind, fields):
+        """Queue an event that is repeated until the host acknowledges it."""
+        if len(self.outbox) >= OUTBOX_MAX:
+            self.outbox.pop(0)  # the host has been away long; the oldest press is stale
+            self.send_error(m.ERR_OVERFLOW, "event queue full, oldest event dropped")
+        self.outbox.append((kind, fields))
+        self._next_reliable()
+
+    def _next_reliable(self):
+        if self.in_flight is None and self.outbox:
+            kind, fields = self.outbox.pop(0)
+            seq, payload = self.send(kind, fields)
+            self.in_flight = [seq, payload, self.now]
 
     def send_error(self, code, text):
         payload = bytes([m.ERROR, self._next_seq(), code]) + text.encode()[:120]
@@ -135,13 +157,18 @@ class Firmware:
             return
         fields = struct.unpack(fmt, body) if fmt else ()
         if kind == m.ACK:
-            self.pending.pop(fields[0], None)
+            if self.in_flight is not None and self.in_flight[0] == fields[0]:
+                self.in_flight = None
+                self._next_reliable()
             return
         if kind == m.HEARTBEAT:
             return
         if kind == m.HOST_HELLO:
             if fields[0] != m.PROTOCOL_VERSION:
                 self.send_error(m.ERR_PROTOCOL, "host speaks protocol %d" % fields[0])
+            # A new host session: presses made while no host listened are not replayed.
+            self.in_flight = None
+            self.outbox = []
             self.send_hello()
             self.send_state()
             return
@@ -164,6 +191,9 @@ class Firmware:
             self.hal.set_led(self.led)
         elif kind == m.REQUEST_STATE:
             self.send_state()
+        elif kind == m.SERVICE:
+            self.set_pump(m.PUMP_STOP, m.PUMP_REASON_COMMAND)
+            self.service_requested = True
         else:
             self.send_error(m.ERR_UNKNOWN_TYPE, "type %d is not for the MCU" % kind)
 
@@ -189,17 +219,20 @@ class Firmware:
                     elif held >= LONG_PRESS_MS:
                         kind = m.PRESS_LONG
                     self.button_counter = (self.button_counter + 1) & 0xFFFF
-                    self.send(m.BUTTON, (i, kind, self.button_counter), reliable=True)
+                    self.send_reliable(m.BUTTON, (i, kind, self.button_counter))
         if self.holes.update(self._read_holes(), now, HOLE_SETTLE_MS):
             self.send(m.BRACKET, self.holes.value)
         if self.level.update(self._read_level(), now, DEBOUNCE_MS):
             self.send(m.LEVEL, (self.level.value,))
         self._pump_safety(now)
-        for seq in list(self.pending):
-            entry = self.pending[seq]
-            if _diff(now, entry[1]) >= RETRANSMIT_MS:
-                hal.write(framing.encode_frame(entry[0]))
-                entry[1] = now
+        entry = self.in_flight
+        if entry is not None and _diff(now, entry[2]) >= RETRANSMIT_MS:
+            hal.write(framing.encode_frame(entry[1]))
+            entry[2] = now
+        lit = led.is_on(self.led, _diff(now, self.start))
+        if lit != self.led_lit:
+            self.led_lit = lit
+            hal.led_pin(lit)
         if _diff(now, self.last_heartbeat) >= HEARTBEAT_MS:
             self.last_heartbeat = now
             self.send(m.HEARTBEAT, (_diff(now, self.start), self.pump))

@@ -1,14 +1,18 @@
-"""Link framing shared by the firmware and the test vectors: COBS + CRC-16/CCITT-FALSE.
+"""Link framing shared by the firmware and the test vectors: COBS + CRC-16/GENIBUS.
 
 A frame on the wire is COBS(payload + crc16_be(payload)) followed by one 0x00 delimiter.
+CRC-16/GENIBUS is CRC-16/CCITT-FALSE with the result inverted (xorout 0xFFFF): without the
+inversion a frame that gains a 0x01 just before its delimiter (COBS for one trailing zero
+byte) would still check, as `uscal bench fuzz` found.
 MicroPython-compatible: no typing, no dataclasses, only bytes/bytearray.
 """
 
 MAX_PAYLOAD = 250
 
 
-def crc16_ccitt(data, crc=0xFFFF):
-    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF); crc16_ccitt(b'123456789') == 0x29B1."""
+def crc16(data):
+    """CRC-16/GENIBUS (poly 0x1021, init 0xFFFF, xorout 0xFFFF); of b'123456789': 0xD64E."""
+    crc = 0xFFFF
     for byte in data:
         crc ^= byte << 8
         for _ in range(8):
@@ -16,7 +20,7 @@ def crc16_ccitt(data, crc=0xFFFF):
                 crc = ((crc << 1) ^ 0x1021) & 0xFFFF
             else:
                 crc = (crc << 1) & 0xFFFF
-    return crc
+    return crc ^ 0xFFFF
 
 
 def cobs_encode(data):
@@ -63,7 +67,7 @@ def cobs_decode(data):
 
 
 def encode_frame(payload):
-    crc = crc16_ccitt(payload)
+    crc = crc16(payload)
     return cobs_encode(bytes(payload) + bytes([crc >> 8, crc & 0xFF])) + b"\x00"
 
 
@@ -73,7 +77,7 @@ def check_frame(block):
     if raw is None or len(raw) < 3:
         return None
     payload, crc = raw[:-2], (raw[-2] << 8) | raw[-1]
-    if crc16_ccitt(payload) != crc:
+    if crc16(payload) != crc:
         return None
     return payload
 

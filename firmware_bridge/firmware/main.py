@@ -1,12 +1,22 @@
-"""Board entry point (MicroPython on RP2040): the real HAL, the watchdog, the main loop."""
+"""Board entry point (MicroPython on RP2040): the real HAL, the watchdog, the main loop.
 
+The link is binary on USB CDC, so Ctrl-C (0x03, which COBS frames contain) is switched off
+as a keyboard interrupt, and the REPL is not reachable while the firmware runs. Service mode
+opens it for flashing: hold ABORT while plugging the board in, or send SERVICE (what
+`uscal mcu flash` does), which leaves a `service` marker file and resets.
+"""
+
+import os
 import sys
 import time
 
 import machine
 import messages as m
+import micropython
 import pins
 from app import Firmware
+
+SERVICE_MARKER = "service"
 
 
 class BoardHal:
@@ -55,8 +65,10 @@ class BoardHal:
             self.drain.value(1)
 
     def set_led(self, pattern):
-        self.pattern = pattern
-        self.led.value(1 if pattern in (m.LED_OK, m.LED_BUSY, m.LED_DONE) else 0)
+        self.pattern = pattern  # kept for a look from the REPL; led_pin does the blinking
+
+    def led_pin(self, on):
+        self.led.value(1 if on else 0)
 
     def read(self):
         out = b""
@@ -84,12 +96,30 @@ class BoardHal:
         return m.RESET_SOFT
 
 
+def service_mode():
+    """True (and the marker consumed) when the board should stay in the REPL."""
+    abort = machine.Pin(pins.BUTTON_PINS[m.BUTTON_ABORT], machine.Pin.IN, machine.Pin.PULL_UP)
+    try:
+        os.remove(SERVICE_MARKER)
+        return True
+    except OSError:
+        return abort.value() == 0
+
+
 def run():
+    if service_mode():
+        print("uscal firmware: service mode, REPL open (replug to run the firmware)")
+        return
+    micropython.kbd_intr(-1)
     hal = BoardHal()
     firmware = Firmware(hal)
-    while True:
+    while not firmware.service_requested:
         firmware.poll()
         time.sleep_ms(1)
+    with open(SERVICE_MARKER, "w") as marker:
+        marker.write("1")
+    time.sleep_ms(50)  # let the ACK leave
+    machine.reset()
 
 
 run()

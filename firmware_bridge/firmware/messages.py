@@ -20,6 +20,7 @@ ERROR = 0x1F  # mcu -> host: code, text
 PUMP = 0x20  # host -> mcu, reliable: pump command
 LED = 0x21  # host -> mcu, reliable: LED pattern
 REQUEST_STATE = 0x22  # host -> mcu, reliable: send BRACKET, LEVEL, PUMP_STATE now
+SERVICE = 0x23  # host -> mcu, reliable: reboot into service mode (REPL open, for flashing)
 
 BODY_FORMATS = {
     HELLO: ">BBBB",
@@ -33,10 +34,11 @@ BODY_FORMATS = {
     PUMP: ">B",
     LED: ">B",
     REQUEST_STATE: "",
+    SERVICE: "",
 }
 ERROR_MIN_BODY = 1  # code u8, then UTF-8 text
 
-RELIABLE = (BUTTON, PUMP, LED, REQUEST_STATE)
+RELIABLE = (BUTTON, PUMP, LED, REQUEST_STATE, SERVICE)
 
 BUTTON_CALIBRATE = 0
 BUTTON_CAPTURE = 1
@@ -85,3 +87,4 @@ ERR_BAD_FRAME = 1
 ERR_UNKNOWN_TYPE = 2
 ERR_BAD_BODY = 3
 ERR_PROTOCOL = 4
+ERR_OVERFLOW = 5

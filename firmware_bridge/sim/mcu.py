@@ -28,6 +28,8 @@ class VirtualHal:
         self.holes = list(holes)
         self.led = m.LED_OFF
         self.led_history: list[int] = []
+        self.led_lit = False
+        self.led_toggles = 0
         self.pump = m.PUMP_STOP
         self.fd: int | None = None
         self._t0 = time.monotonic()
@@ -51,6 +53,11 @@ class VirtualHal:
     def set_led(self, pattern: int) -> None:
         self.led = pattern
         self.led_history.append(pattern)
+
+    def led_pin(self, on: bool) -> None:
+        if on != self.led_lit:
+            self.led_toggles += 1
+        self.led_lit = on
 
     def read(self) -> bytes:
         if self.fd is None:
