@@ -69,6 +69,15 @@ class CameraConfig:
     height: int = _opt(480, lo=120, hi=1080)
     fps: int = _opt(30, lo=1, hi=90)
     frames: int = _opt(5, lo=1, hi=60, doc="frames averaged per capture")
+    preset: str = _opt("high_accuracy", choices=("high_accuracy", "high_density", "default"))
+    # Off by default, as measured through librealsense on a 2 mm marker at 330-380 mm: the
+    # spatial filter flattens the marker's dome (+1.5 mm in depth), the temporal filter's
+    # integer output pulls it nearer (-0.9 to -1.2 mm); averaging the frames does not.
+    spatial_filter: bool = _opt(False)
+    temporal_filter: bool = _opt(False)
+    hole_filling: bool = _opt(False, doc="fills holes with neighbours: off, it invents depth")
+    discard_frames: int = _opt(3, lo=0, hi=300, doc="frames dropped before each capture")
+    timeout_s: float = _opt(2.0, lo=0.1, hi=30.0, doc="no frame this long: camera lost")
 
 
 @dataclass(frozen=True)

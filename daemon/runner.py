@@ -30,11 +30,26 @@ def _stop_on_signals(stop: asyncio.Event) -> None:
 
 
 def open_hardware(config: Config) -> tuple[Any, Any]:
-    """The configured camera and US grabber backends."""
-    raise CaptureError(
-        f"the {config.camera.backend} camera and {config.ultrasound.backend} grabber backends "
-        "are not in this version yet; run `uscal sim` for the simulated rig"
-    )
+    """The configured camera and US grabber backends (each imports its library only now).
+
+    Nothing is opened yet: the daemon checks the devices when it starts and goes to `fault`,
+    still serving, while one is missing.
+    """
+    if config.camera.backend == "realsense":
+        from uscal.daemon.capture.realsense import RealSenseCamera
+
+        camera: Any = RealSenseCamera(config.camera)
+    elif config.camera.backend == "oak":
+        from uscal.daemon.capture.oak import OakCamera
+
+        camera = OakCamera(config.camera)
+    else:
+        raise CaptureError('[camera] backend = "sim" runs only under `uscal sim`')
+    if config.ultrasound.backend != "uvc":
+        raise CaptureError('[ultrasound] backend = "sim" runs only under `uscal sim`')
+    from uscal.daemon.capture.ultrasound import UvcGrabber
+
+    return camera, UvcGrabber(config.ultrasound)
 
 
 async def run_hardware(config: Config) -> int:

@@ -28,6 +28,7 @@ from uscal.daemon.calibration import Calibration, SolveInputError, solve
 from uscal.daemon.calibration.limits import quality_problems
 from uscal.daemon.calibration.solve import image_spread
 from uscal.daemon.capture.frames import CaptureError, DepthColourFrame
+from uscal.daemon.capture.ultrasound import check_feed, crop_average
 from uscal.daemon.config import Config
 from uscal.daemon.geometry import GeometryError, RigGeometry
 from uscal.daemon.payload import STATUS_SCHEMA, calibration_payload, event, new_calibration_id
@@ -53,12 +54,17 @@ class State(StrEnum):
 
 class DepthCamera(Protocol):
     def grab(self, count: int) -> list[DepthColourFrame]: ...
+    def check(self) -> None: ...
     def get_status(self) -> dict[str, object]: ...
 
 
 class UltrasoundSource(Protocol):
     def grab(self, count: int) -> list[NDArray[np.uint8]]: ...
+    def check(self) -> None: ...
     def get_status(self) -> dict[str, object]: ...
+
+
+CAPTURE_DEVICES = ("mcu", "camera", "ultrasound")  # a capture needs all of them
 
 
 class Rejection(Exception):
@@ -99,6 +105,7 @@ class Daemon:
             config.mcu.port, self._on_mcu_event, config.mcu.baud, config.mcu.heartbeat_timeout_s
         )
         self.state = State.IDLE
+        self.faults: dict[str, str] = {}  # device -> why it is missing; state is FAULT while any
         self.session: SessionState | None = None
         self.holes: tuple[int, int] | None = None
         self.level: int | None = None
@@ -116,6 +123,7 @@ class Daemon:
         if self.last_calibration is not None:
             self.publisher.set_current(self.last_calibration, announce=True)
         self._resume_interrupted()
+        await self._check_devices(("camera", "ultrasound"))
         link_task = asyncio.create_task(self.link.run(), name="mcu-link")
         status_task = asyncio.create_task(self._status_loop(), name="status")
         log.info("uscal %s up: rig %s, state %s", __version__, self.config.rig.id, self.state)
@@ -133,7 +141,7 @@ class Daemon:
         for sid, cam_hole, probe_hole, target in self.store.open_sessions():
             pairs = self.store.pairs(sid)
             self.session = SessionState(sid, (cam_hole, probe_hole), target, [p.id for p in pairs])
-            self.state = State.COLLECTING
+            self._settle(State.COLLECTING)
             self._say(
                 "resumed",
                 f"resumed session {sid} with {len(pairs)}/{target} pairs "
@@ -149,6 +157,7 @@ class Daemon:
             "state": str(self.state),
             "progress": None if s is None else {"pairs": len(s.pair_ids), "target": s.target},
             "message": self.last_message,
+            "faults": dict(self.faults),
             "current_calibration": None
             if self.last_calibration is None
             else self.last_calibration["id"],
@@ -170,6 +179,43 @@ class Daemon:
         while True:
             self.publisher.status(self.get_status())
             await asyncio.sleep(self.config.zenoh.status_period_s)
+            await self._check_devices(
+                tuple(d for d in ("camera", "ultrasound") if d in self.faults)
+            )
+
+    # -- faults ----------------------------------------------------------------------------
+    def _settle(self, state: State) -> None:
+        """Go to `state`, or stay in FAULT while a device is missing."""
+        self.state = State.FAULT if self.faults else state
+
+    def _set_fault(self, device: str, reason: str) -> None:
+        new = device not in self.faults
+        self.faults[device] = reason
+        self.state = State.FAULT
+        if new:
+            self._say("fault", f"{device}: {reason}", device=device)
+            self._spawn(self._led(m.LED_FAULT))
+
+    def _clear_fault(self, device: str, message: str) -> None:
+        if self.faults.pop(device, None) is None:
+            return
+        if not self.faults:
+            self.state = State.COLLECTING if self.session else State.IDLE
+            self._spawn(self._led(m.LED_OK if self.session else m.LED_IDLE))
+        self._say("recovered", message, device=device)
+
+    async def _check_devices(self, devices: tuple[str, ...]) -> None:
+        """Try each device; a missing one is a fault, a returned one clears its fault."""
+        for name in devices:
+            device: DepthCamera | UltrasoundSource = (
+                self.camera if name == "camera" else self.ultrasound
+            )
+            try:
+                await asyncio.to_thread(device.check)
+            except CaptureError as exc:
+                self._set_fault(name, str(exc))
+            else:
+                self._clear_fault(name, f"{name} is back")
 
     def _say(self, kind: str, message: str, **fields: Any) -> None:
         self.last_message = message
@@ -181,12 +227,11 @@ class Daemon:
         if isinstance(ev, LinkState):
             if ev.up:
                 self._spawn(self.link.command(m.REQUEST_STATE))
-                self._spawn(self._led(m.LED_IDLE))
-                if self.state == State.FAULT:
-                    self.state = State.COLLECTING if self.session else State.IDLE
+                self._spawn(self._led(m.LED_OK if self.session else m.LED_IDLE))
                 self._say("mcu", f"rig board connected ({ev.reason})")
+                self._clear_fault("mcu", "rig board is back")
             else:
-                self._say("fault", f"rig board lost: {ev.reason}")
+                self._set_fault("mcu", f"rig board lost: {ev.reason}")
             return
         assert isinstance(ev, Message)
         if ev.type == m.BRACKET:
@@ -257,11 +302,11 @@ class Daemon:
         try:
             sid = self.store.open_session(self.holes[0], self.holes[1], target)
         except StoreError as exc:
-            self.state = State.FAULT
-            self._say("fault", f"{exc}: new sessions refused")
+            self._set_fault("store", f"{exc}: new sessions refused")
             return False
+        self._clear_fault("store", "the store accepts writes again")
         self.session = SessionState(sid, self.holes, target)
-        self.state = State.COLLECTING
+        self._settle(State.COLLECTING)
         self._spawn(self._led(m.LED_OK))
         self._say("session", f"session {sid} started: collecting 0/{target}")
         return True
@@ -272,7 +317,7 @@ class Daemon:
         self.store.close_session(self.session.id, "aborted", reason)
         self._say("aborted", f"session {self.session.id} aborted: {reason}")
         self.session = None
-        self.state = State.IDLE
+        self._settle(State.IDLE)
         self._spawn(self._led(m.LED_IDLE))
 
     async def _set_pump_and_wait(self, cmd: int, level: int, timeout: float, what: str) -> None:
@@ -307,17 +352,19 @@ class Daemon:
     async def capture(self) -> None:
         s = self.session
         if s is None:
-            self._say("rejected", "no session open: press CALIBRATE first")
+            self._refuse("no session open: press CALIBRATE first")
             return
         if self._busy:
-            self._say("rejected", "a capture is already running: wait for the LED")
+            self._refuse("a capture is already running: wait for the LED")
+            return
+        missing = [f"{d}: {self.faults[d]}" for d in CAPTURE_DEVICES if d in self.faults]
+        if missing:
+            self._refuse("cannot capture, hardware missing: " + "; ".join(missing))
             return
         if self.holes != s.holes:
-            self._say(
-                "rejected",
-                f"bracket in holes {self.holes}, session taken at {s.holes}: move it back or abort",
+            self._refuse(
+                f"bracket in holes {self.holes}, session taken at {s.holes}: move it back or abort"
             )
-            await self._led(m.LED_ERROR)
             return
         self._busy = True
         self.state = State.CAPTURING
@@ -325,14 +372,14 @@ class Daemon:
         try:
             pid, p_image, p_camera = await self._capture_pair(s)
         except Rejection as exc:
-            self.state = State.COLLECTING
+            self._settle(State.COLLECTING)
             self._say("rejected", str(exc), code=exc.code)
-            await self._led(m.LED_ERROR)
+            await self._led(m.LED_FAULT if self.faults else m.LED_ERROR)
             return
         finally:
             self._busy = False
         s.pair_ids.append(pid)
-        self.state = State.COLLECTING
+        self._settle(State.COLLECTING)
         self._say(
             "captured",
             f"pair {len(s.pair_ids)}/{s.target} stored: image "
@@ -359,13 +406,19 @@ class Daemon:
         except MarkerError as exc:
             raise Rejection(exc.code, str(exc)) from exc
         except CaptureError as exc:
+            self._set_fault("camera", str(exc))
             raise Rejection("camera", str(exc)) from exc
         await self._set_pump_and_wait(m.PUMP_FILL, m.LEVEL_FULL, cfg.session.fill_timeout_s, "fill")
         try:
             grabbed = await asyncio.to_thread(self.ultrasound.grab, cfg.ultrasound.frames)
         except CaptureError as exc:
+            self._set_fault("ultrasound", str(exc))
             raise Rejection("ultrasound", str(exc)) from exc
-        image = crop_average(grabbed, cfg.ultrasound.crop)
+        try:
+            check_feed(grabbed)
+            image = crop_average(grabbed, cfg.ultrasound.crop)
+        except CaptureError as exc:
+            raise Rejection("us_feed", str(exc)) from exc
         tip = await asyncio.to_thread(classical.find_tip, image, cfg.ultrasound.insertion)
         if not tip.found or tip.tip is None:
             raise Rejection("no_needle", f"needle not found in the US image: {tip.reason}")
@@ -413,13 +466,12 @@ class Daemon:
     async def finish(self) -> None:
         s = self.session
         if s is None:
-            self._say("rejected", "no session open")
+            self._refuse("no session open")
             return
         if len(s.pair_ids) < self.config.session.min_points:
-            self._say(
-                "rejected",
+            self._refuse(
                 f"{len(s.pair_ids)} pairs, need at least "
-                f"{self.config.session.min_points} to solve: capture more",
+                f"{self.config.session.min_points} to solve: capture more"
             )
             return
         self.state = State.SOLVING
@@ -437,20 +489,19 @@ class Daemon:
                 extent=self.extent,
             )
         except SolveInputError as exc:
-            self.state = State.COLLECTING
-            self._say("rejected", f"cannot solve: {exc}")
-            await self._led(m.LED_ERROR)
+            self._settle(State.COLLECTING)
+            self._refuse(f"cannot solve: {exc}")
             return
         problems = quality_problems(cal, q)
         if problems:
-            self.state = State.COLLECTING
+            self._settle(State.COLLECTING)
             drop = [pairs[i].id for i in cal.outliers]
             self.store.discard_pairs(drop)
             s.pair_ids = [pid for pid in s.pair_ids if pid not in drop]
             self._say(
                 "rejected",
                 "calibration refused: " + "; ".join(problems),
-                retake=cal.outliers,
+                retake=drop,  # pair ids: capture these positions again
                 tre_mm=cal.tre_mm,
             )
             await self._led(m.LED_ERROR)
@@ -462,8 +513,7 @@ class Daemon:
         try:
             self.store.add_calibration(cal_id, s.id, payload)
         except StoreError as exc:
-            self.state = State.FAULT
-            self._say("fault", f"{exc}: calibration not published")
+            self._set_fault("store", f"{exc}: calibration not published")
             return
         self.store.close_session(s.id, "published", cal_id)
         self.session = None
@@ -477,13 +527,4 @@ class Daemon:
             calibration=cal_id,
         )
         await self._led(m.LED_DONE)
-        self.state = State.IDLE
-
-
-def crop_average(frames: list[NDArray[np.uint8]], crop: list[int]) -> NDArray[np.uint8]:
-    """Average grabbed frames and cut out the configured image region (x, y, w, h)."""
-    stack = np.mean([f.astype(np.float32) for f in frames], axis=0)
-    x, y, w, h = crop
-    if w > 0 and h > 0:
-        stack = stack[y : y + h, x : x + w]
-    return np.asarray(np.clip(np.rint(stack), 0, 255), dtype=np.uint8)
+        self._settle(State.IDLE)

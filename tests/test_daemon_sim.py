@@ -83,3 +83,61 @@ def test_bracket_moved_mid_session_refuses_captures(tmp_path: Path) -> None:
             assert r.daemon.session is None
 
     asyncio.run(scenario())
+
+
+def test_camera_unplugged_is_a_fault_and_the_daemon_recovers_when_it_returns(
+    tmp_path: Path,
+) -> None:
+    async def scenario() -> None:
+        async with running_sim(tmp_path, points=6) as r:
+            assert await _press(r.rig, m.BUTTON_CALIBRATE) == m.LED_OK
+            r.rig.camera.connected = False
+            assert await _press(r.rig, m.BUTTON_CAPTURE) == m.LED_FAULT
+            assert r.daemon.state == State.FAULT
+            assert "unplugged" in r.daemon.faults["camera"]
+            assert r.daemon.get_status()["faults"]["camera"] == r.daemon.faults["camera"]
+            # While it is missing captures are refused at once, with the reason.
+            assert await _press(r.rig, m.BUTTON_CAPTURE) == m.LED_ERROR
+            assert "hardware missing: camera" in r.daemon.last_message
+            r.rig.camera.connected = True
+            for _ in range(100):  # the status loop retries the camera every second
+                if r.daemon.state != State.FAULT:
+                    break
+                await asyncio.sleep(0.05)
+            assert r.daemon.state == State.COLLECTING and not r.daemon.faults
+            assert r.daemon.session is not None and r.daemon.session.pair_ids == []
+            assert await _press(r.rig, m.BUTTON_CAPTURE) == m.LED_OK
+
+    asyncio.run(scenario())
+
+
+def test_frozen_us_feed_is_refused_without_a_fault(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running_sim(tmp_path, points=6) as r:
+            assert await _press(r.rig, m.BUTTON_CALIBRATE) == m.LED_OK
+            r.rig.world.needle = 0
+            assert await _press(r.rig, m.BUTTON_CAPTURE) == m.LED_OK
+            r.rig.ultrasound.frozen = True
+            r.rig.world.needle = 1
+            assert await _press(r.rig, m.BUTTON_CAPTURE) == m.LED_ERROR
+            assert "frozen" in r.daemon.last_message
+            assert r.daemon.state == State.COLLECTING and not r.daemon.faults
+            assert r.daemon.session is not None and len(r.daemon.session.pair_ids) == 1
+
+    asyncio.run(scenario())
+
+
+def test_water_that_does_not_drain_refuses_the_camera_capture(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running_sim(tmp_path, points=6, session={"drain_timeout_s": 0.5}) as r:
+            assert await _press(r.rig, m.BUTTON_CALIBRATE) == m.LED_OK
+            r.rig.sink.drain_s = 1e6  # a blocked drain hose: the level stays where it is
+            r.rig.sink.set_pump(m.PUMP_FILL)
+            await asyncio.sleep(0.8)
+            r.rig.sink.set_pump(m.PUMP_STOP)
+            assert await _press(r.rig, m.BUTTON_CAPTURE) == m.LED_ERROR
+            assert "did not drain within" in r.daemon.last_message
+            assert r.rig.camera.frames_rendered == 0  # no camera capture through water
+            assert r.daemon.session is not None and r.daemon.session.pair_ids == []
+
+    asyncio.run(scenario())

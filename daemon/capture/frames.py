@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,15 +29,29 @@ class Intrinsics:
         return self.fx * x / z + self.ppx, self.fy * y / z + self.ppy
 
 
+Deprojector = Callable[[float, float, float], NDArray[np.float64]]
+
+
 @dataclass(frozen=True)
 class DepthColourFrame:
-    """One colour image (BGR) with its depth aligned to it (uint16, `depth_scale_mm` per unit)."""
+    """One colour image (BGR) with its depth aligned to it (uint16, `depth_scale_mm` per unit).
+
+    `deprojector`, when a backend gives one, is the camera library's own pixel-to-point
+    function (lens model included); otherwise the pinhole `intrinsics` deproject.
+    """
 
     colour: NDArray[np.uint8]
     depth: NDArray[np.uint16]
     depth_scale_mm: float
     intrinsics: Intrinsics
     timestamp: float
+    deprojector: Deprojector | None = None
+
+    def deproject(self, x: float, y: float, z_mm: float) -> NDArray[np.float64]:
+        """Camera-frame point (mm) of colour pixel (x, y) at depth z (mm)."""
+        if self.deprojector is not None:
+            return self.deprojector(x, y, z_mm)
+        return self.intrinsics.deproject(x, y, z_mm)
 
 
 class CaptureError(RuntimeError):

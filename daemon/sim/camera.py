@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uscal.daemon.calibration.models import apply
-from uscal.daemon.capture.frames import DepthColourFrame
+from uscal.daemon.capture.frames import CaptureError, DepthColourFrame
 from uscal.daemon.sim.world import SimWorld
 from uscal.firmware_bridge.sim.physics import Sink
 
@@ -38,11 +38,17 @@ class SimCamera:
         self.rng = np.random.default_rng(seed)
         self.frames_rendered = 0
         self.visible = True  # False: the marker is hidden (covered, out of view)
+        self.connected = True  # False: the simulated USB cable is out
 
     def get_status(self) -> dict[str, object]:
-        return {"backend": "sim", "frames": self.frames_rendered, "connected": True}
+        return {"backend": "sim", "frames": self.frames_rendered, "connected": self.connected}
+
+    def check(self) -> None:
+        if not self.connected:
+            raise CaptureError("the simulated depth camera is unplugged")
 
     def grab(self, count: int) -> list[DepthColourFrame]:
+        self.check()
         return [self.render() for _ in range(count)]
 
     def render(self) -> DepthColourFrame:

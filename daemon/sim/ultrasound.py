@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from uscal.daemon.capture.frames import CaptureError
 from uscal.daemon.sim.world import SimWorld
 from uscal.firmware_bridge.sim.physics import Sink
 
@@ -27,13 +28,25 @@ class SimUltrasound:
         self.tip_blur_px = tip_blur_px
         self.rng = np.random.default_rng(seed)
         self.frames_rendered = 0
+        self.connected = True  # False: the simulated grabber is unplugged
+        self.frozen = False  # True: the US machine's freeze button is on
+        self._last: NDArray[np.uint8] | None = None
 
     def get_status(self) -> dict[str, object]:
-        return {"backend": "sim", "frames": self.frames_rendered, "connected": True}
+        return {"backend": "sim", "frames": self.frames_rendered, "connected": self.connected}
+
+    def check(self) -> None:
+        if not self.connected:
+            raise CaptureError("the simulated US grabber is unplugged")
 
     def grab(self, count: int) -> list[NDArray[np.uint8]]:
         """Full grabber frames (the crop is applied by the capture layer)."""
-        return [self.render() for _ in range(count)]
+        self.check()
+        if self.frozen and self._last is not None:
+            return [self._last.copy() for _ in range(count)]
+        frames = [self.render() for _ in range(count)]
+        self._last = frames[-1]
+        return frames
 
     def render(self) -> NDArray[np.uint8]:
         w = self.world

@@ -134,7 +134,7 @@ def locate_in_frame(
             f"marker at {z_centre:.0f} mm, outside the working range "
             f"{cfg.min_range_mm:.0f}-{cfg.max_range_mm:.0f} mm: check the camera bracket",
         )
-    return K.deproject(cx, cy, z_centre), (cx, cy), n_valid
+    return frame.deproject(cx, cy, z_centre), (cx, cy), n_valid
 
 
 def locate(frames: list[DepthColourFrame], cfg: MarkerConfig) -> MarkerFix:
