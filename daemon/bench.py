@@ -1,7 +1,8 @@
 """`uscal bench ...`: measurements written to files in an output folder.
 
 `solve`: solver timings for 10, 100 and 1000 pairs. `fuzz`: mutated MCU frames through the
-host decoder (crashes, throughput).
+host decoder (crashes, throughput). `marker`: marker error against the simulated ground truth
+and the time to locate it.
 """
 
 from __future__ import annotations
@@ -90,4 +91,57 @@ def bench_fuzz(out_dir: Path, frames: int, seed: int) -> str:
         f"{result.bad_frames} bad frames dropped, {result.mutated_passed_crc} mutated frames "
         f"passed the CRC ({result.protocol_errors} of all payloads refused as messages); "
         f"written to {path}"
+    )
+
+
+def bench_marker(out_dir: Path, positions: int = 200, frames: int = 5, seed: int = 31) -> str:
+    """Marker error against the simulated ground truth, and the time to locate per capture."""
+    from uscal.daemon.config import MarkerConfig
+    from uscal.daemon.sim.camera import SimCamera
+    from uscal.daemon.sim.world import make_world
+    from uscal.daemon.vision.marker import MarkerError, locate
+
+    world = make_world(seed, points=positions)
+    camera = SimCamera(world, seed=seed)
+    cfg = MarkerConfig(radius_mm=world.marker_radius_mm)
+    errors, locate_ms, render_ms, refused = [], [], [], 0
+    for i in range(positions):
+        world.needle = i
+        t0 = time.perf_counter()
+        grabbed = camera.grab(frames)
+        t1 = time.perf_counter()
+        try:
+            fix = locate(grabbed, cfg)
+        except MarkerError:
+            refused += 1
+            continue
+        locate_ms.append((time.perf_counter() - t1) * 1000.0)
+        render_ms.append((t1 - t0) * 1000.0)
+        errors.append(fix.p_camera - world.tip_camera())
+    e = np.array(errors)
+    lateral, depth = np.hypot(e[:, 0], e[:, 1]), np.abs(e[:, 2])
+    results: dict[str, Any] = {
+        "machine": platform.machine(),
+        "positions": positions,
+        "frames_per_capture": frames,
+        "depth_noise_mm_at_350": camera.depth_noise_mm,
+        "refused": refused,
+        "lateral_mm": {
+            "median": float(np.median(lateral)),
+            "p95": float(np.percentile(lateral, 95)),
+        },
+        "depth_mm": {"median": float(np.median(depth)), "p95": float(np.percentile(depth, 95))},
+        "locate_ms_per_capture": {
+            "median": float(np.median(locate_ms)),
+            "p95": float(np.percentile(locate_ms, 95)),
+        },
+        "sim_render_ms_per_capture": float(np.median(render_ms)),
+    }
+    path = _write(out_dir, "marker.json", results)
+    lat, dep, ms = results["lateral_mm"], results["depth_mm"], results["locate_ms_per_capture"]
+    return (
+        f"marker over {positions} positions ({frames} frames each, {refused} refused): lateral "
+        f"median {lat['median']:.3f} / p95 {lat['p95']:.3f} mm, depth median "
+        f"{dep['median']:.3f} / p95 {dep['p95']:.3f} mm; locate {ms['median']:.1f} ms per "
+        f"capture (p95 {ms['p95']:.1f}); written to {path}"
     )

@@ -90,12 +90,15 @@ def _parser() -> argparse.ArgumentParser:
     flash.add_argument("--dry-run", action="store_true", help="print the mpremote commands")
 
     bench = sub.add_parser("bench", help="benchmarks; results go to a file")
-    bench.add_argument("what", choices=("solve", "fuzz"))
+    bench.add_argument("what", choices=("solve", "fuzz", "marker"))
     bench.add_argument("--out", type=Path, default=Path("bench-results"), help="output folder")
     bench.add_argument(
         "--frames", type=int, default=1_000_000, help="fuzz: mutated frames (default 1e6)"
     )
     bench.add_argument("--seed", type=int, default=1, help="fuzz: random seed")
+    bench.add_argument(
+        "--positions", type=int, default=200, help="marker: needle positions (default 200)"
+    )
     return p
 
 
@@ -182,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.what == "fuzz":
                 print(bench.bench_fuzz(args.out, args.frames, args.seed))
+            elif args.what == "marker":
+                print(bench.bench_marker(args.out, args.positions))
             else:
                 print(bench.bench_solve(args.out))
             return 0

@@ -65,6 +65,7 @@ class UltrasoundSource(Protocol):
 
 
 CAPTURE_DEVICES = ("mcu", "camera", "ultrasound")  # a capture needs all of them
+MCU_START_S = 3.0  # a rig board not up this long after start is a fault
 
 
 class Rejection(Exception):
@@ -182,6 +183,9 @@ class Daemon:
             await self._check_devices(
                 tuple(d for d in ("camera", "ultrasound") if d in self.faults)
             )
+            never_connected = not self.link.connected and self.link.hello is None
+            if never_connected and time.time() - self.started > MCU_START_S:
+                self._set_fault("mcu", self.link.last_error or "the rig board has not said HELLO")
 
     # -- faults ----------------------------------------------------------------------------
     def _settle(self, state: State) -> None:

@@ -109,3 +109,16 @@ def test_two_needles_and_empty_masks_are_refused() -> None:
     assert "two needle-like echoes" in tip_from_mask(mask * 200.0, mask, "left").reason
     empty = np.zeros((50, 50), np.uint8)
     assert not tip_from_mask(empty * 1.0, empty, "left").found
+
+
+def test_bench_marker_writes_error_and_timing(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from uscal.daemon.bench import bench_marker
+
+    line = bench_marker(tmp_path, positions=6, frames=2)
+    figures = json.loads((tmp_path / "marker.json").read_text())
+    assert figures["positions"] == 6 and figures["refused"] == 0
+    assert 0 < figures["lateral_mm"]["median"] <= figures["lateral_mm"]["p95"] < 1.0
+    assert figures["locate_ms_per_capture"]["median"] > 0
+    assert "marker over 6 positions" in line

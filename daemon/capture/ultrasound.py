@@ -22,6 +22,8 @@ from uscal.daemon.capture.frames import CaptureError
 from uscal.daemon.config import UltrasoundConfig
 
 log = logging.getLogger("uscal.ultrasound")
+# OpenCV prints a WARN line on stderr for every failed open; our own message says more, once.
+cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
 
 BLACK_MEAN = 3.0  # grey levels: a live B-mode image always has brighter speckle and text
 BLACK_P99 = 12.0
