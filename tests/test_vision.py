@@ -122,3 +122,22 @@ def test_bench_marker_writes_error_and_timing(tmp_path) -> None:  # type: ignore
     assert 0 < figures["lateral_mm"]["median"] <= figures["lateral_mm"]["p95"] < 1.0
     assert figures["locate_ms_per_capture"]["median"] > 0
     assert "marker over 6 positions" in line
+
+
+def test_marker_outside_the_working_range_is_refused(world) -> None:  # type: ignore[no-untyped-def]
+    frames = SimCamera(world, seed=2).grab(2)
+    cfg = MarkerConfig(radius_mm=world.marker_radius_mm, min_range_mm=150.0, max_range_mm=300.0)
+    with pytest.raises(MarkerError, match="outside the working range 150-300 mm") as info:
+        locate(frames, cfg)
+    assert info.value.code == "out_of_range"
+
+
+def test_a_marker_moving_between_frames_is_refused(world) -> None:  # type: ignore[no-untyped-def]
+    cam = SimCamera(world, seed=2)
+    world.needle = 0
+    first = cam.render()
+    world.needle = 1  # the needle moved between the frames of one capture
+    second = cam.render()
+    with pytest.raises(MarkerError, match=r"moved .* px between frames: hold the needle") as info:
+        locate([first, second], MarkerConfig(radius_mm=world.marker_radius_mm))
+    assert info.value.code == "moving"
