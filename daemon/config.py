@@ -124,6 +124,17 @@ class QualityConfig:
 
 
 @dataclass(frozen=True)
+class ConsoleConfig:
+    port: str = _opt("/dev/ttyGS0", doc="serial port (USB gadget or UART); empty: no console")
+    baud: int = _opt(115200, lo=1200, hi=4_000_000)
+    pin_hash: str = _opt("", doc="from `uscal console hash-pin`; empty: writes disabled")
+    unlock_s: float = _opt(300.0, lo=0.0, hi=86_400.0, doc="a right PIN unlocks writes this long")
+    max_attempts: int = _opt(5, lo=1, hi=100, doc="wrong PINs in a row before a lockout")
+    lockout_s: float = _opt(60.0, lo=1.0, hi=86_400.0, doc="first lockout; doubles each time")
+    max_lines_per_s: float = _opt(20.0, lo=1.0, hi=10_000.0, doc="faster input is dropped")
+
+
+@dataclass(frozen=True)
 class SimConfig:
     seed: int = _opt(1, lo=0, hi=2**31 - 1)
     pump_s: float = _opt(0.3, lo=0.0, hi=600.0, doc="simulated time to fill or drain the sink")
@@ -142,6 +153,7 @@ class Config:
     ultrasound: UltrasoundConfig = field(default_factory=UltrasoundConfig)
     session: SessionConfig = field(default_factory=SessionConfig)
     quality: QualityConfig = field(default_factory=QualityConfig)
+    console: ConsoleConfig = field(default_factory=ConsoleConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     source: str = ""  # the file this came from, for messages
 
@@ -233,6 +245,13 @@ def _check_cross_field(c: Config) -> None:
             f"{src}: [session] min_points: must be <= points ({c.session.points}), "
             f"got {c.session.min_points}"
         )
+    if c.console.pin_hash:
+        from uscal.daemon.pin import PinFormatError, parse_hash
+
+        try:
+            parse_hash(c.console.pin_hash)
+        except PinFormatError as exc:
+            raise ConfigError(f"{src}: [console] pin_hash: {exc}") from exc
     if c.marker.min_area_px >= c.marker.max_area_px:
         raise ConfigError(f"{src}: [marker] min_area_px: must be < max_area_px")
     if c.marker.min_range_mm >= c.marker.max_range_mm:
@@ -264,6 +283,9 @@ def load_config(path: str | Path) -> Config:
     return config
 
 
+SIM_PIN = "1234"  # the simulated rig's service PIN, printed by `uscal sim`
+
+
 def sim_config(base: Config | None = None, state_dir: Path | None = None) -> Config:
     """The embedded default: every backend simulated, state in `state_dir`."""
     c = base or Config()
@@ -274,4 +296,10 @@ def sim_config(base: Config | None = None, state_dir: Path | None = None) -> Con
     )
     if state_dir is not None:
         c = dataclasses.replace(c, store=StoreConfig(path=str(state_dir / "uscal.db")))
+    if not c.console.pin_hash:
+        from uscal.daemon.pin import hash_pin
+
+        c = dataclasses.replace(
+            c, console=dataclasses.replace(c.console, pin_hash=hash_pin(SIM_PIN))
+        )
     return c

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import signal
@@ -13,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from uscal.daemon.capture.frames import CaptureError
-from uscal.daemon.config import Config, sim_config
+from uscal.daemon.config import SIM_PIN, Config, sim_config
+from uscal.daemon.console import Console, RecentLog
 from uscal.daemon.geometry import load_geometry
 from uscal.daemon.publish import Publisher
 from uscal.daemon.service import Daemon
@@ -52,15 +54,47 @@ def open_hardware(config: Config) -> tuple[Any, Any]:
     return camera, UvcGrabber(config.ultrasound)
 
 
+def recent_log() -> RecentLog:
+    """Keep the last log lines for the console's `log` command (one keeper per process)."""
+    logger = logging.getLogger("uscal")
+    for handler in logger.handlers:
+        if isinstance(handler, RecentLog):
+            return handler
+    keeper = RecentLog()
+    logger.addHandler(keeper)
+    return keeper
+
+
+def stored_rig_id(config: Config, store: Store) -> Config:
+    """A rig id set from the console (kept in the store) wins over the config file's."""
+    rig_id = store.setting("rig_id")
+    return config.replace("rig", id=rig_id) if rig_id else config
+
+
+async def serve_daemon(daemon: Daemon, console: Console | None, stop: asyncio.Event) -> None:
+    """The daemon and its console until `stop` is set."""
+    console_task = asyncio.create_task(console.run(), name="console") if console else None
+    try:
+        await daemon.run(stop)
+    finally:
+        if console_task is not None:
+            console_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await console_task
+
+
 async def run_hardware(config: Config) -> int:
+    recent = recent_log()
     geometry = load_geometry(config.rig.geometry)
     camera, ultrasound = open_hardware(config)
     store = Store(config.store.path)
+    config = stored_rig_id(config, store)
     publisher = Publisher(config.zenoh, config.rig.id, store.calibration)
     daemon = Daemon(config, geometry, camera, ultrasound, store, publisher)
+    console = Console(daemon, config.console, recent=recent) if config.console.port else None
     stop = asyncio.Event()
     _stop_on_signals(stop)
-    await daemon.run(stop)
+    await serve_daemon(daemon, console, stop)
     store.close()
     return 0
 
@@ -90,9 +124,11 @@ async def run_sim(
         state = state_dir or Path(tmp)
         state.mkdir(parents=True, exist_ok=True)
         config = sim_config(config, state)
+        recent = recent_log()
         rig, config = build_rig(config, state, points)
         world = rig.world
         store = Store(config.store.path)
+        config = stored_rig_id(config, store)
         publisher = Publisher(config.zenoh, config.rig.id, store.calibration)
         daemon = Daemon(
             config,
@@ -103,9 +139,11 @@ async def run_sim(
             publisher,
             extent=world.image_extent(),
         )
+        console = Console(daemon, config.console, rig.console.open_port, recent)
+        log.info("service console: picocom %s (PIN %s)", rig.console.path, SIM_PIN)
         stop = asyncio.Event()
         _stop_on_signals(stop)
-        runner = asyncio.create_task(daemon.run(stop))
+        runner = asyncio.create_task(serve_daemon(daemon, console, stop))
         result = 1
         try:
             if not await daemon.link.wait_connected(10.0):

@@ -15,7 +15,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import re
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
@@ -65,6 +67,7 @@ class UltrasoundSource(Protocol):
 
 
 CAPTURE_DEVICES = ("mcu", "camera", "ultrasound")  # a capture needs all of them
+RIG_ID = re.compile(r"[a-z0-9_-]{1,32}")
 MCU_START_S = 3.0  # a rig board not up this long after start is a fault
 
 
@@ -116,6 +119,7 @@ class Daemon:
         self.pump_fault: str | None = None
         self._busy = False
         self._tasks: set[asyncio.Task[None]] = set()
+        self.listeners: list[Callable[[dict[str, Any]], None]] = []  # e.g. the console
         self.started = time.time()
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -198,14 +202,14 @@ class Daemon:
         self.state = State.FAULT
         if new:
             self._say("fault", f"{device}: {reason}", device=device)
-            self._spawn(self._led(m.LED_FAULT))
+            self.spawn(self._led(m.LED_FAULT))
 
     def _clear_fault(self, device: str, message: str) -> None:
         if self.faults.pop(device, None) is None:
             return
         if not self.faults:
             self.state = State.COLLECTING if self.session else State.IDLE
-            self._spawn(self._led(m.LED_OK if self.session else m.LED_IDLE))
+            self.spawn(self._led(m.LED_OK if self.session else m.LED_IDLE))
         self._say("recovered", message, device=device)
 
     async def _check_devices(self, devices: tuple[str, ...]) -> None:
@@ -224,14 +228,17 @@ class Daemon:
     def _say(self, kind: str, message: str, **fields: Any) -> None:
         self.last_message = message
         (log.warning if kind in ("rejected", "fault") else log.info)("%s: %s", kind, message)
-        self.publisher.event(event(kind, message, state=str(self.state), **fields))
+        ev = event(kind, message, state=str(self.state), **fields)
+        self.publisher.event(ev)
+        for listener in self.listeners:
+            listener(ev)
 
     # -- MCU events ------------------------------------------------------------------------
     def _on_mcu_event(self, ev: McuEvent) -> None:
         if isinstance(ev, LinkState):
             if ev.up:
-                self._spawn(self.link.command(m.REQUEST_STATE))
-                self._spawn(self._led(m.LED_OK if self.session else m.LED_IDLE))
+                self.spawn(self.link.command(m.REQUEST_STATE))
+                self.spawn(self._led(m.LED_OK if self.session else m.LED_IDLE))
                 self._say("mcu", f"rig board connected ({ev.reason})")
                 self._clear_fault("mcu", "rig board is back")
             else:
@@ -270,13 +277,13 @@ class Daemon:
         if button == m.BUTTON_ABORT or press == m.PRESS_VERY_LONG:
             self.abort("aborted by the operator")
         elif press == m.PRESS_LONG:
-            self._spawn(self.finish())
+            self.spawn(self.finish())
         elif button == m.BUTTON_CALIBRATE:
             self.start_session()
         elif button == m.BUTTON_CAPTURE:
-            self._spawn(self.capture())
+            self.spawn(self.capture())
 
-    def _spawn(self, coro: Any) -> None:
+    def spawn(self, coro: Any) -> None:
         task = asyncio.get_running_loop().create_task(coro)
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
@@ -287,7 +294,7 @@ class Daemon:
     # -- session ---------------------------------------------------------------------------
     def _refuse(self, message: str) -> bool:
         self._say("rejected", message)
-        self._spawn(self._led(m.LED_ERROR))
+        self.spawn(self._led(m.LED_ERROR))
         return False
 
     def start_session(self) -> bool:
@@ -311,7 +318,7 @@ class Daemon:
         self._clear_fault("store", "the store accepts writes again")
         self.session = SessionState(sid, self.holes, target)
         self._settle(State.COLLECTING)
-        self._spawn(self._led(m.LED_OK))
+        self.spawn(self._led(m.LED_OK))
         self._say("session", f"session {sid} started: collecting 0/{target}")
         return True
 
@@ -322,7 +329,7 @@ class Daemon:
         self._say("aborted", f"session {self.session.id} aborted: {reason}")
         self.session = None
         self._settle(State.IDLE)
-        self._spawn(self._led(m.LED_IDLE))
+        self.spawn(self._led(m.LED_IDLE))
 
     async def _set_pump_and_wait(self, cmd: int, level: int, timeout: float, what: str) -> None:
         if self.level == level:
@@ -358,8 +365,8 @@ class Daemon:
         if s is None:
             self._refuse("no session open: press CALIBRATE first")
             return
-        if self._busy:
-            self._refuse("a capture is already running: wait for the LED")
+        if self._busy or self.state == State.SOLVING:
+            self._refuse("a capture or solve is running: wait for the LED")
             return
         missing = [f"{d}: {self.faults[d]}" for d in CAPTURE_DEVICES if d in self.faults]
         if missing:
@@ -398,6 +405,18 @@ class Daemon:
     async def _capture_pair(
         self, s: SessionState
     ) -> tuple[int, tuple[float, float], tuple[float, float, float]]:
+        p_image, p_camera, detail = await self._measure()
+        self._check_new_point(s, p_image, p_camera)
+        try:
+            pid = self.store.add_pair(s.id, p_image, p_camera, detail)
+        except StoreError as exc:
+            raise Rejection("store", f"{exc}: the pair was not stored") from exc
+        return pid, p_image, p_camera
+
+    async def _measure(
+        self,
+    ) -> tuple[tuple[float, float], tuple[float, float, float], dict[str, Any]]:
+        """One needle position: drain, marker in the camera, fill, tip in the US image."""
         cfg = self.config
         await self._set_pump_and_wait(
             m.PUMP_DRAIN, m.LEVEL_DRY, cfg.session.drain_timeout_s, "drain"
@@ -429,7 +448,6 @@ class Daemon:
         ou, ov = cfg.ultrasound.origin_px
         p_image = (tip.tip[0] - ou, tip.tip[1] - ov)
         p_camera = (float(fix.p_camera[0]), float(fix.p_camera[1]), float(fix.p_camera[2]))
-        self._check_new_point(s, p_image, p_camera)
         detail = {
             "marker_px": fix.pixel,
             "depth_pixels": fix.depth_pixels,
@@ -437,11 +455,7 @@ class Daemon:
             "tip_confidence": tip.confidence,
             "direction": tip.direction,
         }
-        try:
-            pid = self.store.add_pair(s.id, p_image, p_camera, detail)
-        except StoreError as exc:
-            raise Rejection("store", f"{exc}: the pair was not stored") from exc
-        return pid, p_image, p_camera
+        return p_image, p_camera, detail
 
     def _check_new_point(
         self, s: SessionState, p_image: tuple[float, float], p_camera: tuple[float, float, float]
@@ -467,10 +481,83 @@ class Daemon:
                     "move the needle off that line (another angle)",
                 )
 
+    async def verify(self) -> dict[str, Any] | None:
+        """Drift check: measure one point and compare it with the current calibration."""
+        cal = self.last_calibration
+        if cal is None:
+            self._refuse("no calibration to verify: calibrate first")
+            return None
+        if self._busy or self.state in (State.CAPTURING, State.SOLVING):
+            self._refuse("busy: wait for the running capture or solve")
+            return None
+        missing = [f"{d}: {self.faults[d]}" for d in CAPTURE_DEVICES if d in self.faults]
+        if missing or self.holes is None or m.HOLE_NONE in self.holes:
+            self._refuse("cannot verify: " + ("; ".join(missing) or "bracket holes unknown"))
+            return None
+        self._busy = True
+        await self._led(m.LED_BUSY)
+        try:
+            p_image, p_camera, _ = await self._measure()
+        except Rejection as exc:
+            self._say("rejected", f"verify: {exc}", code=exc.code)
+            await self._led(m.LED_FAULT if self.faults else m.LED_ERROR)
+            return None
+        finally:
+            self._busy = False
+        # The bracket may sit in other holes than at calibration: use today's T_camera_from_probe.
+        T_camera_from_image = self.geometry.T_camera_from_probe(*self.holes) @ np.array(
+            cal["T_probe_from_image"]
+        )
+        predicted = T_camera_from_image @ np.array([p_image[0], p_image[1], 1.0])
+        error = float(np.linalg.norm(predicted[:3] - np.array(p_camera)))
+        result = {"calibration": cal["id"], "error_mm": error, "p_image": p_image}
+        limit = self.config.quality.max_tre_mm
+        verdict = "within" if error <= limit else "OUTSIDE"
+        self._say(
+            "verified",
+            f"verify against {cal['id']}: {error:.2f} mm at image ({p_image[0]:.1f}, "
+            f"{p_image[1]:.1f}) px, {verdict} the {limit:.2f} mm limit",
+            **result,
+        )
+        await self._led(m.LED_OK if error <= limit else m.LED_ERROR)
+        return result
+
+    def rollback(self, cal_id: str, who: str) -> bool:
+        """Make an earlier calibration current again: explicit, logged, published."""
+        if self.state in (State.CAPTURING, State.SOLVING):
+            return self._refuse("busy: wait for the running capture or solve")
+        try:
+            payload = self.store.set_current(cal_id, f"rollback by {who}")
+        except StoreError as exc:
+            return self._refuse(str(exc))
+        before = self.last_calibration["id"] if self.last_calibration else None
+        self.last_calibration = payload
+        self.publisher.set_current(payload)
+        self._say("rollback", f"current calibration is now {cal_id} (was {before}), by {who}")
+        return True
+
+    def set_rig_id(self, rig_id: str) -> bool:
+        """Rename the rig: kept in the store, Zenoh keys move to uscal/<rig_id>/..."""
+        if not RIG_ID.fullmatch(rig_id):
+            return self._refuse(f"rig id {rig_id!r}: use 1-32 of a-z, 0-9, '-' and '_'")
+        self.store.set_setting("rig_id", rig_id)
+        old = self.config.rig.id
+        self.config = self.config.replace("rig", id=rig_id)
+        self.publisher.close()
+        self.publisher = Publisher(self.config.zenoh, rig_id, self.store.calibration)
+        self.publisher.open()
+        if self.last_calibration is not None:
+            self.publisher.set_current(self.last_calibration)
+        self._say("rig_id", f"rig id changed from {old} to {rig_id}: keys now uscal/{rig_id}/")
+        return True
+
     async def finish(self) -> None:
         s = self.session
         if s is None:
             self._refuse("no session open")
+            return
+        if self._busy or self.state in (State.CAPTURING, State.SOLVING):
+            self._refuse("a capture or solve is running: wait for the LED")
             return
         if len(s.pair_ids) < self.config.session.min_points:
             self._refuse(

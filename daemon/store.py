@@ -44,6 +44,16 @@ CREATE TABLE IF NOT EXISTS current (
     slot INTEGER PRIMARY KEY CHECK (slot = 0),
     calibration_id TEXT NOT NULL REFERENCES calibrations(id)
 );
+CREATE TABLE IF NOT EXISTS audit (
+    id INTEGER PRIMARY KEY,
+    time REAL NOT NULL,
+    action TEXT NOT NULL,
+    detail TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS settings (
+    key TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
 """
 
 
@@ -59,6 +69,16 @@ class Pair:
     x: float
     y: float
     z: float
+
+
+@dataclass(frozen=True)
+class HistoryEntry:
+    id: str
+    created: float
+    model: str
+    tre_mm: float
+    pairs: int
+    current: bool
 
 
 class Store:
@@ -168,3 +188,69 @@ class Store:
             "SELECT c.payload FROM current JOIN calibrations c ON c.id = current.calibration_id"
         )
         return json.loads(rows[0][0]) if rows else None
+
+    def history(self, limit: int = 20) -> list[HistoryEntry]:
+        """The newest calibrations first, with which one is current."""
+        rows = self._read(
+            "SELECT c.id, c.created, c.payload, cur.calibration_id IS NOT NULL FROM calibrations c "
+            "LEFT JOIN current cur ON cur.calibration_id = c.id ORDER BY c.created DESC LIMIT ?",
+            (limit,),
+        )
+        out = []
+        for cal_id, created, payload, current in rows:
+            data = json.loads(payload)
+            out.append(
+                HistoryEntry(
+                    str(cal_id),
+                    float(created),
+                    str(data.get("model", "?")),
+                    float(data.get("tre_mm", float("nan"))),
+                    len(data.get("pair_ids", [])),
+                    bool(current),
+                )
+            )
+        return out
+
+    def set_current(self, cal_id: str, why: str) -> dict[str, Any]:
+        """Point "current" at a stored calibration (a rollback), logged in the audit table."""
+        payload = self.calibration(cal_id)
+        if payload is None:
+            raise StoreError(f"no calibration {cal_id!r} in the store (see `history`)")
+        before = self.current()
+        with self._lock:
+            try:
+                self._db.execute("BEGIN IMMEDIATE")
+                self._db.execute(
+                    "INSERT INTO current (slot, calibration_id) VALUES (0, ?) "
+                    "ON CONFLICT(slot) DO UPDATE SET calibration_id = excluded.calibration_id",
+                    (cal_id,),
+                )
+                self._db.execute(
+                    "INSERT INTO audit (time, action, detail) VALUES (?, 'rollback', ?)",
+                    (
+                        time.time(),
+                        json.dumps({"to": cal_id, "from": before and before["id"], "why": why}),
+                    ),
+                )
+                self._db.execute("COMMIT")
+            except sqlite3.Error as exc:
+                self._db.execute("ROLLBACK")
+                raise StoreError(f"cannot change the current calibration: {exc}") from exc
+        return payload
+
+    def audit(self, limit: int = 20) -> list[tuple[float, str, dict[str, Any]]]:
+        rows = self._read(
+            "SELECT time, action, detail FROM audit ORDER BY id DESC LIMIT ?", (limit,)
+        )
+        return [(float(t), str(a), json.loads(d)) for t, a, d in rows]
+
+    def setting(self, key: str) -> str | None:
+        rows = self._read("SELECT value FROM settings WHERE key = ?", (key,))
+        return str(rows[0][0]) if rows else None
+
+    def set_setting(self, key: str, value: str) -> None:
+        self._write(
+            "INSERT INTO settings (key, value) VALUES (?, ?) "
+            "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+            (key, value),
+        )

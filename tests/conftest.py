@@ -12,7 +12,9 @@ from pathlib import Path
 import pytest
 
 from uscal.daemon.config import Config, sim_config
+from uscal.daemon.console import Console
 from uscal.daemon.publish import Publisher
+from uscal.daemon.runner import recent_log, serve_daemon
 from uscal.daemon.service import Daemon
 from uscal.daemon.sim.rig import SimRig, build_rig
 from uscal.daemon.store import Store
@@ -35,6 +37,7 @@ class Running:
     rig: SimRig
     store: Store
     config: Config
+    console: Console
 
 
 @contextlib.asynccontextmanager
@@ -59,12 +62,13 @@ async def running_sim(
         Publisher(config.zenoh, config.rig.id, store.calibration),
         extent=rig.world.image_extent(),
     )
+    console = Console(daemon, config.console, rig.console.open_port, recent_log())
     stop = asyncio.Event()
-    task = asyncio.create_task(daemon.run(stop))
+    task = asyncio.create_task(serve_daemon(daemon, console, stop))
     try:
         assert await daemon.link.wait_connected(10.0), daemon.link.last_error
         await asyncio.sleep(0.3)
-        yield Running(daemon, rig, store, config)
+        yield Running(daemon, rig, store, config, console)
     finally:
         stop.set()
         await task

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from uscal.daemon.config import Config
 from uscal.daemon.sim.camera import SimCamera
+from uscal.daemon.sim.console_pty import ConsolePty
 from uscal.daemon.sim.ultrasound import SimUltrasound
 from uscal.daemon.sim.world import SimWorld, make_world
 from uscal.firmware_bridge.firmware import messages as m
@@ -30,9 +31,11 @@ class SimRig:
     mcu: SimMcu
     camera: SimCamera
     ultrasound: SimUltrasound
+    console: ConsolePty
 
     def stop(self) -> None:
         self.mcu.stop()
+        self.console.close()
 
 
 def build_rig(config: Config, state_dir: Path, points: int) -> tuple[SimRig, Config]:
@@ -48,11 +51,13 @@ def build_rig(config: Config, state_dir: Path, points: int) -> tuple[SimRig, Con
         mcu=mcu,
         camera=SimCamera(world, sink, config.sim.depth_noise_mm, seed=seed + 1),
         ultrasound=SimUltrasound(world, sink, config.sim.tip_blur_px, seed=seed + 2),
+        console=ConsolePty(state_dir / "console-tty"),
     )
     x, y, w, h = world.crop
     config = dataclasses.replace(
         config,
         mcu=dataclasses.replace(config.mcu, port=str(mcu.port_path)),
+        console=dataclasses.replace(config.console, port=str(rig.console.path)),
         ultrasound=dataclasses.replace(
             config.ultrasound,
             crop=[x, y, w, h],
