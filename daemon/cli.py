@@ -17,8 +17,16 @@ log = logging.getLogger("uscal")
 
 
 def _setup_logging(verbose: bool) -> None:
+    """The journal (with fields) under systemd, stderr elsewhere."""
+    from uscal.daemon.notify import journal_handler
+
+    level = logging.DEBUG if verbose else logging.INFO
+    journal = journal_handler()
+    if journal is not None:
+        logging.basicConfig(level=level, handlers=[journal])
+        return
     logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
+        level=level,
         format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
         datefmt="%H:%M:%S",
         stream=sys.stderr,
@@ -88,6 +96,11 @@ def _parser() -> argparse.ArgumentParser:
     flash = mcu_sub.add_parser("flash", help="copy the firmware to the board with mpremote")
     flash.add_argument("--port", default="/dev/uscal-mcu", help="serial port of the board")
     flash.add_argument("--dry-run", action="store_true", help="print the mpremote commands")
+
+    console = sub.add_parser("console", help="the service console's PIN")
+    console_sub = console.add_subparsers(dest="console_command", required=True)
+    hash_pin = console_sub.add_parser("hash-pin", help="print a pin_hash line for the config")
+    hash_pin.add_argument("--stdin", action="store_true", help="read the PIN from stdin")
 
     bench = sub.add_parser("bench", help="benchmarks; results go to a file")
     bench.add_argument("what", choices=("solve", "fuzz", "marker"))
@@ -162,6 +175,25 @@ def _cmd_mcu(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_hash_pin(args: argparse.Namespace) -> int:
+    import getpass
+
+    from uscal.daemon.pin import hash_pin
+
+    if args.stdin:
+        pin = sys.stdin.readline().strip()
+    else:
+        pin = getpass.getpass("service PIN: ")
+        if getpass.getpass("again: ") != pin:
+            print("uscal console hash-pin: the PINs differ", file=sys.stderr)
+            return 2
+    if len(pin) < 4 or not pin.isascii() or not pin.isprintable():
+        print("uscal console hash-pin: use at least 4 printable ASCII characters", file=sys.stderr)
+        return 2
+    print(f'pin_hash = "{hash_pin(pin)}"  # [console] in the config')
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     _setup_logging(args.verbose)
@@ -172,6 +204,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_sim(args)
         if args.command == "mcu":
             return _cmd_mcu(args)
+        if args.command == "console":
+            return _cmd_hash_pin(args)
         if args.command == "run":
             return _cmd_run(args)
         if args.command == "watch":

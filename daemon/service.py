@@ -33,6 +33,7 @@ from uscal.daemon.capture.frames import CaptureError, DepthColourFrame
 from uscal.daemon.capture.ultrasound import check_feed, crop_average
 from uscal.daemon.config import Config
 from uscal.daemon.geometry import GeometryError, RigGeometry
+from uscal.daemon.notify import Notifier
 from uscal.daemon.payload import STATUS_SCHEMA, calibration_payload, event, new_calibration_id
 from uscal.daemon.publish import Publisher
 from uscal.daemon.store import Store, StoreError
@@ -121,6 +122,7 @@ class Daemon:
         self._tasks: set[asyncio.Task[None]] = set()
         self.listeners: list[Callable[[dict[str, Any]], None]] = []  # e.g. the console
         self.started = time.time()
+        self.notifier = Notifier()
 
     # -- lifecycle ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
@@ -131,13 +133,18 @@ class Daemon:
         await self._check_devices(("camera", "ultrasound"))
         link_task = asyncio.create_task(self.link.run(), name="mcu-link")
         status_task = asyncio.create_task(self._status_loop(), name="status")
+        watchdog_task = asyncio.create_task(self.notifier.watchdog(), name="watchdog")
         log.info("uscal %s up: rig %s, state %s", __version__, self.config.rig.id, self.state)
+        # Config, store and Zenoh are up (a missing camera or board is a fault, not a failure).
+        self.notifier.ready(self.status_line())
         try:
             await stop.wait()
         finally:
-            for task in (link_task, status_task, *self._tasks):
+            self.notifier.stopping()
+            tasks = (link_task, status_task, watchdog_task, *self._tasks)
+            for task in tasks:
                 task.cancel()
-            for task in (link_task, status_task, *self._tasks):
+            for task in tasks:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await task
             self.publisher.close()
@@ -180,9 +187,21 @@ class Daemon:
             "version": __version__,
         }
 
+    def status_line(self) -> str:
+        """One line for systemd's STATUS= and `systemctl status`."""
+        s = self.session
+        line = str(self.state)
+        if s is not None:
+            line += f" {len(s.pair_ids)}/{s.target}"
+        if self.faults:
+            line += " (" + "; ".join(f"{d}: {why}" for d, why in self.faults.items())[:200] + ")"
+        cal = self.last_calibration
+        return line + f", current {cal['id'] if cal else 'none'}"
+
     async def _status_loop(self) -> None:
         while True:
             self.publisher.status(self.get_status())
+            self.notifier.status(self.status_line())
             await asyncio.sleep(self.config.zenoh.status_period_s)
             await self._check_devices(
                 tuple(d for d in ("camera", "ultrasound") if d in self.faults)
@@ -227,7 +246,9 @@ class Daemon:
 
     def _say(self, kind: str, message: str, **fields: Any) -> None:
         self.last_message = message
-        (log.warning if kind in ("rejected", "fault") else log.info)("%s: %s", kind, message)
+        (log.warning if kind in ("rejected", "fault") else log.info)(
+            "%s: %s", kind, message, extra={"USCAL_EVENT": kind, "USCAL_STATE": str(self.state)}
+        )
         ev = event(kind, message, state=str(self.state), **fields)
         self.publisher.event(ev)
         for listener in self.listeners:

@@ -225,3 +225,24 @@ def test_wrong_pins_lock_the_console_and_the_pin_is_never_echoed(tmp_path: Path)
             assert r.daemon.session is None
 
     asyncio.run(scenario())
+
+
+def test_hash_pin_cli_prints_a_config_line_that_loads() -> None:
+    import subprocess
+    import sys
+
+    from uscal.daemon.config import ConfigError, parse_config
+
+    out = subprocess.run(
+        [sys.executable, "-m", "uscal.daemon.cli", "console", "hash-pin", "--stdin"],
+        input="2468\n",
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    value = out.stdout.split('"')[1]
+    assert verify_pin("2468", value) and "2468" not in out.stdout
+    assert parse_config({"console": {"pin_hash": value}}).console.pin_hash == value
+    with pytest.raises(ConfigError, match=r"\[console\] pin_hash: expected scrypt"):
+        parse_config({"console": {"pin_hash": "2468"}})
