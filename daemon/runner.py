@@ -151,7 +151,10 @@ async def run_sim(
                 return 1
             await asyncio.sleep(0.2)  # the board's bracket and level reports
             try:
-                published = await operate(rig, points)
+                resumed = daemon.session
+                published = await operate(
+                    rig, points, resumed_pairs=len(resumed.pair_ids) if resumed else None
+                )
             except TimeoutError as exc:
                 log.error("simulated operator gave up: %s (daemon: %s)", exc, daemon.last_message)
                 published = False

@@ -246,3 +246,45 @@ def test_hash_pin_cli_prints_a_config_line_that_loads() -> None:
     assert parse_config({"console": {"pin_hash": value}}).console.pin_hash == value
     with pytest.raises(ConfigError, match=r"\[console\] pin_hash: expected scrypt"):
         parse_config({"console": {"pin_hash": "2468"}})
+
+
+@pytest.mark.slow
+def test_rollback_and_verify_from_the_console(tmp_path: Path) -> None:
+    from uscal.daemon.sim.rig import operate
+
+    async def scenario() -> None:
+        async with running_sim(tmp_path, points=6) as r:
+            assert await operate(r.rig, 6)
+            first = r.daemon.last_calibration["id"]  # type: ignore[index]
+            r.rig.world.needle = 0
+            assert await operate(r.rig, 6)
+            second = r.daemon.last_calibration["id"]  # type: ignore[index]
+            assert first != second
+            term = Terminal(r.rig.console.path)
+            try:
+                term.type("history\r")
+                await term.expect(rf"\* {second} .*\r\n  {first} ")
+                term.type(f"rollback {first}\r")
+                await term.expect("PIN: ")
+                term.type(SIM_PIN + "\r")
+                await term.expect(
+                    rf"\* rollback: current calibration is now {first} \(was {second}\)"
+                )
+                term.type("verify\r")  # unlocked: no PIN again
+                line = await term.expect(r"\* verified: verify against \S+: [0-9.]+ mm[^\r]*")
+                assert first in line and "within" in line
+                term.type("rollback cal-nonexistent\r")
+                await term.expect("error: no calibration 'cal-nonexistent'")
+            finally:
+                term.close()
+            session, _, _ = _subscribe(r.config.zenoh.listen[0], r.config.rig.id)
+            try:
+                replies = list(session.get(f"uscal/{r.config.rig.id}/calibration"))
+                payloads = [json.loads(x.ok.payload.to_bytes()) for x in replies if x.ok]
+            finally:
+                session.close()
+            assert [p["id"] for p in payloads] == [first]
+            audit = r.store.audit()
+            assert audit[0][1] == "rollback" and audit[0][2]["to"] == first
+
+    asyncio.run(scenario())

@@ -80,18 +80,23 @@ async def _next_led(rig: SimRig, since: int, timeout: float, ignore: tuple[int, 
     return None
 
 
-async def operate(rig: SimRig, points: int, timeout_per_step: float = 30.0) -> bool:
+async def operate(
+    rig: SimRig, points: int, timeout_per_step: float = 30.0, resumed_pairs: int | None = None
+) -> bool:
     """Run one calibration as an operator: CALIBRATE, then CAPTURE until it is published.
 
     The operator knows only what the LED says: ok (pair stored), error (rejected: move on
     to the next needle position), done (published). Once `points` pairs are in, each new
     pair may end in a solve, so the operator watches for its outcome. True when published.
+    With `resumed_pairs` (a session the daemon resumed after a restart, as the console
+    shows it) the operator skips CALIBRATE and goes on capturing.
     """
-    before = len(rig.mcu.hal.led_history)
-    rig.mcu.press(m.BUTTON_CALIBRATE, 0.08)
-    if await _next_led(rig, before, timeout_per_step, ()) is None:
-        raise TimeoutError("the daemon did not answer the CALIBRATE press")
-    stored = 0
+    if resumed_pairs is None:
+        before = len(rig.mcu.hal.led_history)
+        rig.mcu.press(m.BUTTON_CALIBRATE, 0.08)
+        if await _next_led(rig, before, timeout_per_step, ()) is None:
+            raise TimeoutError("the daemon did not answer the CALIBRATE press")
+    stored = resumed_pairs or 0
     for tries in range(len(rig.world.poses)):
         rig.world.needle = tries
         before = len(rig.mcu.hal.led_history)

@@ -1,0 +1,59 @@
+"""kill -9 of `uscal sim` in the middle of a session, then a restart on the same state."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import free_port
+
+
+def _sim(state: Path, *extra: str) -> list[str]:
+    port = free_port()
+    cli = [sys.executable, "-m", "uscal.daemon.cli", "sim", "--points", "8"]
+    return [*cli, "--listen", f"tcp/127.0.0.1:{port}", "--state-dir", str(state), *extra]
+
+
+@pytest.mark.slow
+def test_every_acknowledged_pair_survives_kill_9_and_the_session_resumes(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        _sim(tmp_path), stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True
+    )
+    acknowledged: list[str] = []
+    assert proc.stderr is not None
+    deadline = time.monotonic() + 90
+    while len(acknowledged) < 3 and time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        match = re.search(r"captured: pair (\d+)/8 stored", line)
+        if match:
+            acknowledged.append(match.group(1))
+    proc.send_signal(signal.SIGKILL)  # no clean-up of any kind
+    proc.wait(timeout=10)
+    assert len(acknowledged) == 3, "the sim did not get to 3 pairs"
+
+    with sqlite3.connect(tmp_path / "uscal.db") as db:
+        assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        kept = db.execute("SELECT COUNT(*) FROM pairs WHERE discarded = 0").fetchone()[0]
+        open_sessions = db.execute("SELECT COUNT(*) FROM sessions WHERE ended IS NULL").fetchone()
+        assert db.execute("SELECT COUNT(*) FROM calibrations").fetchone()[0] == 0
+    assert kept >= len(acknowledged)  # a pair is committed before it is acknowledged
+    assert open_sessions[0] == 1
+
+    again = subprocess.run(_sim(tmp_path, "--json"), capture_output=True, text=True, timeout=180)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert re.search(rf"resumed session 1 with {kept}/8 pairs", again.stderr)
+    result = json.loads(again.stdout.strip().splitlines()[-1])
+    assert result["pairs"] >= 6
+    with sqlite3.connect(tmp_path / "uscal.db") as db:
+        session_of = db.execute("SELECT session_id FROM calibrations").fetchall()
+    assert session_of == [(1,)]  # the resumed session's pairs went into the calibration
