@@ -145,3 +145,99 @@ def bench_marker(out_dir: Path, positions: int = 200, frames: int = 5, seed: int
         f"{dep['median']:.3f} / p95 {dep['p95']:.3f} mm; locate {ms['median']:.1f} ms per "
         f"capture (p95 {ms['p95']:.1f}); written to {path}"
     )
+
+
+def _needle_sets(images: int) -> dict[str, list[tuple[Any, tuple[float, float] | None, Any, str]]]:
+    """Held-out sets: (image, tip or None, direction or None, insertion side)."""
+    from uscal.daemon.sim.ultrasound import SimUltrasound
+    from uscal.daemon.sim.world import make_world
+    from uscal.models.needle import synth
+
+    held_out = [(s.image, s.tip, s.direction, s.insertion) for s in synth.batch(9000, images)]
+    world = make_world(9100, points=max(images // 5, 10))
+    us = SimUltrasound(world, seed=9101)
+    x, y, w, h = world.crop
+    rig: list[tuple[Any, tuple[float, float] | None, Any, str]] = []
+    for i in range(len(world.poses)):
+        world.needle = i
+        tip = np.array(world.pose.tip_image) + np.array(world.origin_px)
+        img = us.render()[y : y + h, x : x + w]
+        rig.append((img, (float(tip[0]), float(tip[1])), world.pose.direction, "left"))
+    return {"synthetic_held_out": held_out, "rig_sim": rig}
+
+
+def _score(detector: Any, data: list[Any], repeats: int = 1) -> dict[str, Any]:
+    tips, angles, latency = [], [], []
+    found_needle = needles = found_empty = empties = 0
+    for image, tip, direction, side in data:
+        t0 = time.perf_counter()
+        result = detector.find_tip(image, side)
+        latency.append((time.perf_counter() - t0) * 1000.0)
+        if tip is None:
+            empties += 1
+            found_empty += result.found
+            continue
+        needles += 1
+        if result.found and result.tip is not None:
+            found_needle += 1
+            tips.append(float(np.hypot(result.tip[0] - tip[0], result.tip[1] - tip[1])))
+            cos = abs(float(np.dot(result.direction, direction)))
+            angles.append(float(np.degrees(np.arccos(min(1.0, cos)))))
+    return {
+        "tip_error_px": {"median": float(np.median(tips)), "p95": float(np.percentile(tips, 95))}
+        if tips
+        else None,
+        "angle_error_deg": {
+            "median": float(np.median(angles)),
+            "p95": float(np.percentile(angles, 95)),
+        }
+        if angles
+        else None,
+        "detection_rate": found_needle / needles if needles else None,
+        "false_positive_rate": found_empty / empties if empties else None,
+        "images": len(data),
+        "latency_ms": float(np.median(latency)),
+    }
+
+
+def bench_needle(out_dir: Path, images: int = 300, threads: tuple[int, ...] = (1, 2)) -> str:
+    """FP32, INT8 and the classical baseline on held-out images: accuracy and latency."""
+    from uscal.models.needle import classical
+    from uscal.models.needle.infer import NeedleModel
+
+    sets = _needle_sets(images)
+    results: dict[str, Any] = {"machine": platform.machine(), "sets": {}, "latency_ms": {}}
+    detectors: dict[str, Any] = {
+        "fp32": NeedleModel("fp32", threads[0]),
+        "int8": NeedleModel("int8", threads[0]),
+        "classical": classical,
+    }
+    for name, data in sets.items():
+        results["sets"][name] = {k: _score(d, data) for k, d in detectors.items()}
+    probe = [item[0] for item in sets["synthetic_held_out"][:50]]
+    for n in threads:
+        for variant in ("fp32", "int8"):
+            model = NeedleModel(variant, n)
+            model.probabilities(probe[0])  # warm-up
+            best = []
+            for image in probe:
+                t0 = time.perf_counter()
+                model.probabilities(image)
+                best.append((time.perf_counter() - t0) * 1000.0)
+            results["latency_ms"][f"{variant}_network_{n}_threads"] = float(np.median(best))
+    path = _write(out_dir, "needle.json", results)
+    lines = [f"needle detection, written to {path}"]
+    for set_name, rows in results["sets"].items():
+        lines.append(f"  {set_name}:")
+        for name, r in rows.items():
+            tip, ang = r["tip_error_px"] or {}, r["angle_error_deg"] or {}
+            fp = r["false_positive_rate"]
+            lines.append(
+                f"    {name:<9} tip {tip.get('median', float('nan')):.2f}/"
+                f"{tip.get('p95', float('nan')):.2f} px (median/p95), angle "
+                f"{ang.get('median', float('nan')):.2f}/{ang.get('p95', float('nan')):.2f} deg, "
+                f"detected {100 * (r['detection_rate'] or 0):.1f} %, false positives "
+                f"{'-' if fp is None else f'{100 * fp:.1f} %'}, {r['latency_ms']:.1f} ms/frame"
+            )
+    lines += [f"  network only: {k} {v:.2f} ms" for k, v in results["latency_ms"].items()]
+    return "\n".join(lines)

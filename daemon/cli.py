@@ -1,4 +1,4 @@
-"""The `uscal` command line: run, sim, watch, solve, mcu, bench."""
+"""The `uscal` command line: run, sim, watch, solve, needle, mcu, console, bench."""
 
 from __future__ import annotations
 
@@ -97,13 +97,19 @@ def _parser() -> argparse.ArgumentParser:
     flash.add_argument("--port", default="/dev/uscal-mcu", help="serial port of the board")
     flash.add_argument("--dry-run", action="store_true", help="print the mpremote commands")
 
+    needle = sub.add_parser("needle", help="find the needle tip in US image files")
+    needle.add_argument("images", nargs="+", type=Path, help="PNG or JPEG files, any size")
+    needle.add_argument("--model", default="int8", choices=("int8", "fp32", "classical"))
+    needle.add_argument("--insertion", default="auto", choices=("left", "right", "auto"))
+    needle.add_argument("--json", action="store_true", help="one JSON object per image")
+
     console = sub.add_parser("console", help="the service console's PIN")
     console_sub = console.add_subparsers(dest="console_command", required=True)
     hash_pin = console_sub.add_parser("hash-pin", help="print a pin_hash line for the config")
     hash_pin.add_argument("--stdin", action="store_true", help="read the PIN from stdin")
 
     bench = sub.add_parser("bench", help="benchmarks; results go to a file")
-    bench.add_argument("what", choices=("solve", "fuzz", "marker"))
+    bench.add_argument("what", choices=("solve", "fuzz", "marker", "needle"))
     bench.add_argument("--out", type=Path, default=Path("bench-results"), help="output folder")
     bench.add_argument(
         "--frames", type=int, default=1_000_000, help="fuzz: mutated frames (default 1e6)"
@@ -112,6 +118,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--positions", type=int, default=200, help="marker: needle positions (default 200)"
     )
+    bench.add_argument("--images", type=int, default=300, help="needle: held-out images")
     return p
 
 
@@ -206,6 +213,10 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_mcu(args)
         if args.command == "console":
             return _cmd_hash_pin(args)
+        if args.command == "needle":
+            from uscal.models.needle.cli import run as needle
+
+            return needle(args.images, args.model, args.insertion, args.json, sys.stdout)
         if args.command == "run":
             return _cmd_run(args)
         if args.command == "watch":
@@ -221,6 +232,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(bench.bench_fuzz(args.out, args.frames, args.seed))
             elif args.what == "marker":
                 print(bench.bench_marker(args.out, args.positions))
+            elif args.what == "needle":
+                print(bench.bench_needle(args.out, args.images))
             else:
                 print(bench.bench_solve(args.out))
             return 0
@@ -231,8 +244,9 @@ def main(argv: list[str] | None = None) -> int:
         from uscal.daemon.capture.frames import CaptureError
         from uscal.daemon.geometry import GeometryError
         from uscal.daemon.store import StoreError
+        from uscal.models.needle.infer import ModelError
 
-        if isinstance(exc, CaptureError | GeometryError | StoreError):
+        if isinstance(exc, CaptureError | GeometryError | StoreError | ModelError):
             print(f"uscal: {exc}", file=sys.stderr)
             return 3
         raise

@@ -103,6 +103,8 @@ class UltrasoundConfig:
     origin_px: list[float] = _opt([0.0, 0.0], lo=-10_000, hi=10_000, length=2)
     frames: int = _opt(3, lo=1, hi=60)
     insertion: str = _opt("auto", choices=("left", "right", "auto"))
+    detector: str = _opt("int8", choices=("int8", "fp32", "classical"), doc="needle tip finder")
+    model_threads: int = _opt(1, lo=1, hi=16, doc="onnxruntime threads for the needle model")
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from uscal.daemon.vision.marker import MarkerError, locate
 from uscal.firmware_bridge.firmware import messages as m
 from uscal.firmware_bridge.link import LinkState, McuEvent, McuLink
 from uscal.firmware_bridge.protocol import Message
-from uscal.models.needle import classical
+from uscal.models.needle.infer import load_detector
 
 log = logging.getLogger("uscal.daemon")
 
@@ -123,6 +123,8 @@ class Daemon:
         self.listeners: list[Callable[[dict[str, Any]], None]] = []  # e.g. the console
         self.started = time.time()
         self.notifier = Notifier()
+        # The needle model loads here, before READY=1: a bad model file stops start-up.
+        self.detector = load_detector(config.ultrasound.detector, config.ultrasound.model_threads)
 
     # -- lifecycle ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
@@ -463,7 +465,7 @@ class Daemon:
             image = crop_average(grabbed, cfg.ultrasound.crop)
         except CaptureError as exc:
             raise Rejection("us_feed", str(exc)) from exc
-        tip = await asyncio.to_thread(classical.find_tip, image, cfg.ultrasound.insertion)
+        tip = await asyncio.to_thread(self.detector.find_tip, image, cfg.ultrasound.insertion)
         if not tip.found or tip.tip is None:
             raise Rejection("no_needle", f"needle not found in the US image: {tip.reason}")
         ou, ov = cfg.ultrasound.origin_px
@@ -620,7 +622,12 @@ class Daemon:
             return
         cal_id = new_calibration_id()
         payload = calibration_payload(
-            cal, cal_id, self.config.rig.id, s.holes, "classical", [p.id for p in pairs]
+            cal,
+            cal_id,
+            self.config.rig.id,
+            s.holes,
+            self.config.ultrasound.detector,
+            [p.id for p in pairs],
         )
         try:
             self.store.add_calibration(cal_id, s.id, payload)

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+MAX_GAP_PX = 30.0  # collinear mask pieces closer than this are one needle
 
 
 @dataclass(frozen=True)
@@ -72,19 +73,28 @@ def tip_from_mask(
             reason="no needle in the image: is the sink full and the needle in the image plane?",
         )
     areas = stats[1:, cv2.CC_STAT_AREA]
-    order = np.argsort(areas)[::-1]
-    label = int(order[0]) + 1
-    ys, xs = np.nonzero(labels == label)
-    pts = np.column_stack([xs, ys]).astype(np.float32)
-    vx, vy, x0, y0 = cv2.fitLine(pts, cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
-    d = np.array([vx, vy], np.float64)
-    c = np.array([x0, y0], np.float64)
+    order = [int(i) + 1 for i in np.argsort(areas)[::-1]]
+    pts = _points(labels, order[0])
+    c, d = _fit(pts)
+    # A needle crossing a reflector or a speckle edge can break into collinear pieces close
+    # to each other: those are the same needle. Anything else large is a second echo.
+    others = []
+    for label in order[1:]:
+        piece = _points(labels, label)
+        across_piece = np.abs((piece - c) @ np.array([-d[1], d[0]]))
+        s_all, s_piece = (pts - c) @ d, (piece - c) @ d
+        gap = max(s_piece.min() - s_all.max(), s_all.min() - s_piece.max(), 0.0)
+        if np.median(across_piece) < 2.0 and gap < MAX_GAP_PX:
+            pts = np.vstack([pts, piece])
+        else:
+            others.append(len(piece))
+    c, d = _fit(pts)
     along = (pts - c) @ d
     across = (pts - c) @ np.array([-d[1], d[0]])
     length = float(along.max() - along.min())
     if length < min_length_px:
         return TipResult(False, reason=f"needle-like echo only {length:.0f} px long: not a needle")
-    if len(order) > 1 and areas[order[1]] > 0.5 * areas[order[0]]:
+    if others and max(others) > 0.5 * len(pts):
         return TipResult(
             False, reason="two needle-like echoes: remove the second object or reflector"
         )
@@ -97,6 +107,17 @@ def tip_from_mask(
     straightness = float(np.sqrt(np.mean(across**2)))
     confidence = float(np.clip(1.0 - straightness / 4.0, 0.0, 1.0) * min(1.0, length / 40.0))
     return TipResult(True, (float(tip[0]), float(tip[1])), (float(d[0]), float(d[1])), confidence)
+
+
+def _points(labels: NDArray[np.int32] | cv2.typing.MatLike, label: int) -> NDArray[np.float32]:
+    ys, xs = np.nonzero(labels == label)
+    return np.column_stack([xs, ys]).astype(np.float32)
+
+
+def _fit(pts: NDArray[np.float32]) -> tuple[Array, Array]:
+    """Centre and unit direction of the robust line through `pts`."""
+    vx, vy, x0, y0 = cv2.fitLine(pts, cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+    return np.array([x0, y0], np.float64), np.array([vx, vy], np.float64)
 
 
 def recentre_across(image: Array, c: Array, d: Array, s0: float, s1: float) -> Array:
