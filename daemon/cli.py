@@ -243,10 +243,12 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         from uscal.daemon.capture.frames import CaptureError
         from uscal.daemon.geometry import GeometryError
+        from uscal.daemon.signing import SigningKeyError
         from uscal.daemon.store import StoreError
         from uscal.models.needle.infer import ModelError
 
-        if isinstance(exc, CaptureError | GeometryError | StoreError | ModelError):
+        errors = (CaptureError, GeometryError, StoreError, ModelError, SigningKeyError)
+        if isinstance(exc, errors):
             print(f"uscal: {exc}", file=sys.stderr)
             return 3
         raise

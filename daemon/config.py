@@ -43,6 +43,13 @@ class RigConfig:
 @dataclass(frozen=True)
 class StoreConfig:
     path: str = _opt("/var/lib/uscal/uscal.db")
+    signing_key: str = _opt("", doc="Ed25519 key file; empty: signing.key beside the database")
+
+    @property
+    def signing_key_path(self) -> Path:
+        return (
+            Path(self.signing_key) if self.signing_key else Path(self.path).parent / "signing.key"
+        )
 
 
 @dataclass(frozen=True)

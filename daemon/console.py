@@ -298,6 +298,7 @@ class Console:
             f"holes      {st['holes'] or 'unknown'}",
             f"water      {st['water'] or 'unknown'}",
             f"uptime     {st['uptime_s']:.0f} s",
+            f"signing    key {st['signing_key_id']} (robots verify with its .pub)",
         ]
         lines += [f"FAULT      {dev}: {why}" for dev, why in st["faults"].items()]
         return "\n".join(lines)

@@ -25,7 +25,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from uscal.daemon import __version__
+from uscal.daemon import __version__, signing
 from uscal.daemon.calibration import Calibration, SolveInputError, solve
 from uscal.daemon.calibration.limits import quality_problems
 from uscal.daemon.calibration.solve import image_spread
@@ -116,6 +116,7 @@ class Daemon:
         self.level: int | None = None
         self.last_message = "starting"
         self.last_calibration: dict[str, Any] | None = store.current()
+        self.signing_key = signing.load_or_create(config.store.signing_key_path)
         self._level_changed = asyncio.Event()
         self.pump_fault: str | None = None
         self._busy = False
@@ -185,6 +186,7 @@ class Daemon:
                 "ultrasound": self.ultrasound.get_status(),
                 "zenoh": self.publisher.get_status(),
             },
+            "signing_key_id": signing.key_id(self.signing_key.public_key()),
             "uptime_s": time.time() - self.started,
             "version": __version__,
         }
@@ -621,13 +623,16 @@ class Daemon:
             await self._led(m.LED_ERROR)
             return
         cal_id = new_calibration_id()
-        payload = calibration_payload(
-            cal,
-            cal_id,
-            self.config.rig.id,
-            s.holes,
-            self.config.ultrasound.detector,
-            [p.id for p in pairs],
+        payload = signing.sign(
+            calibration_payload(
+                cal,
+                cal_id,
+                self.config.rig.id,
+                s.holes,
+                self.config.ultrasound.detector,
+                [p.id for p in pairs],
+            ),
+            self.signing_key,
         )
         try:
             self.store.add_calibration(cal_id, s.id, payload)
