@@ -103,6 +103,17 @@ def _parser() -> argparse.ArgumentParser:
     needle.add_argument("--insertion", default="auto", choices=("left", "right", "auto"))
     needle.add_argument("--json", action="store_true", help="one JSON object per image")
 
+    certs = sub.add_parser("certs", help="TLS certificates and Zenoh configs for the rig network")
+    certs_sub = certs.add_subparsers(dest="certs_command", required=True)
+    certs_init = certs_sub.add_parser("init", help="a CA, daemon and robot certificates, configs")
+    certs_init.add_argument("directory", type=Path, help="where to write them (new folder)")
+    certs_init.add_argument("--rig-id", default="rig-01")
+    certs_init.add_argument("--robot", action="append", required=True, help="robot name (repeat)")
+    certs_init.add_argument(
+        "--host", action="append", help="the daemon's DNS name or IP (repeat; default localhost)"
+    )
+    certs_init.add_argument("--port", type=int, default=7447)
+
     console = sub.add_parser("console", help="the service console's PIN")
     console_sub = console.add_subparsers(dest="console_command", required=True)
     hash_pin = console_sub.add_parser("hash-pin", help="print a pin_hash line for the config")
@@ -182,6 +193,31 @@ def _cmd_mcu(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_certs(args: argparse.Namespace) -> int:
+    import re
+
+    from uscal.daemon.certs import init_certs
+
+    bad = [n for n in [args.rig_id, *args.robot] if not re.fullmatch(r"[a-z0-9_-]{1,32}", n)]
+    if bad:
+        print(f"uscal certs init: use a-z, 0-9, '-', '_' in names: {bad}", file=sys.stderr)
+        return 2
+    if args.directory.exists() and any(args.directory.iterdir()):
+        print(
+            f"uscal certs init: {args.directory} is not empty: keys are never overwritten",
+            file=sys.stderr,
+        )
+        return 2
+    issued = init_certs(
+        args.directory, args.rig_id, args.robot, args.host or ["localhost"], args.port
+    )
+    print(f"wrote {issued.directory}: ca.pem (give it to every robot), daemon and robot keys")
+    print(f'daemon: set [zenoh] config_file = "{issued.daemon_config}"')
+    for name, path in issued.robot_configs.items():
+        print(f'robot {name}: zenoh.Config.from_file("{path}") with robot-{name}.key/.pem')
+    return 0
+
+
 def _cmd_hash_pin(args: argparse.Namespace) -> int:
     import getpass
 
@@ -213,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_mcu(args)
         if args.command == "console":
             return _cmd_hash_pin(args)
+        if args.command == "certs":
+            return _cmd_certs(args)
         if args.command == "needle":
             from uscal.models.needle.cli import run as needle
 

@@ -59,6 +59,10 @@ class ZenohConfig:
     connect: list[str] = _opt([])
     multicast_scouting: bool = _opt(False)
     status_period_s: float = _opt(1.0, lo=0.05, hi=60.0)
+    config_file: str = _opt(
+        "",
+        doc="Zenoh JSON5 config (TLS, access control: `uscal certs init`); replaces the above",
+    )
 
 
 @dataclass(frozen=True)

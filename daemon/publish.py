@@ -33,8 +33,18 @@ def zenoh_config(cfg: ZenohConfig) -> dict[str, Any]:
 
 
 def open_session(cfg: ZenohConfig) -> Any:
+    """A Zenoh session from the config file when one is given, else from the [zenoh] keys."""
     import zenoh
 
+    if cfg.config_file:
+        return zenoh.open(zenoh.Config.from_file(cfg.config_file))
+    plain = [e for e in [*cfg.listen, *cfg.connect] if e.split("/", 1)[0] in ("tcp", "udp")]
+    if plain:
+        log.warning(
+            "Zenoh on plain %s: anyone on that network can read and publish; for TLS with "
+            "certificates and access control run `uscal certs init` and set [zenoh] config_file",
+            ", ".join(plain),
+        )
     return zenoh.open(zenoh.Config.from_json5(json.dumps(zenoh_config(cfg))))
 
 
