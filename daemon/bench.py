@@ -2,7 +2,8 @@
 
 `solve`: solver timings for 10, 100 and 1000 pairs. `fuzz`: mutated MCU frames through the
 host decoder (crashes, throughput). `marker`: marker error against the simulated ground truth
-and the time to locate it.
+and the time to locate it. `needle`: the needle detectors on held-out images. `soak` and
+`console-fuzz`: see bench_soak.py.
 """
 
 from __future__ import annotations
@@ -241,3 +242,31 @@ def bench_needle(out_dir: Path, images: int = 300, threads: tuple[int, ...] = (1
             )
     lines += [f"  network only: {k} {v:.2f} ms" for k, v in results["latency_ms"].items()]
     return "\n".join(lines)
+
+
+def bench_soak(out_dir: Path, calibrations: int) -> str:
+    """Back-to-back simulated calibrations: RSS, file descriptors and threads over time."""
+    from uscal.daemon.bench_soak import soak
+
+    result = soak(calibrations)
+    path = _write(out_dir, "soak.json", {"machine": platform.machine(), **result})
+    return (
+        f"soak: {result['published']}/{calibrations} calibrations published in "
+        f"{result['seconds']:.0f} s; RSS {result['start']['rss_mb']:.1f} -> "
+        f"{result['end']['rss_mb']:.1f} MB ({result['rss_growth_mb_after_first']:+.1f} MB after "
+        f"the first), fds {result['start']['fds']} -> {result['end']['fds']}, threads "
+        f"{result['start']['threads']} -> {result['end']['threads']}; written to {path}"
+    )
+
+
+def bench_console_fuzz(out_dir: Path, lines: int, seed: int) -> str:
+    """Random bytes and command lines through the service console: crashes must be 0."""
+    from uscal.daemon.bench_soak import console_fuzz
+
+    result = console_fuzz(lines, seed)
+    path = _write(out_dir, "console_fuzz.json", {"machine": platform.machine(), **result})
+    return (
+        f"console fuzz: {lines} inputs in {result['seconds']:.1f} s: {result['crashes']} crashes, "
+        f"{result['lines']} lines dispatched, {result['errors']} refused as junk, "
+        f"{result['cancelled']} cancelled; written to {path}"
+    )

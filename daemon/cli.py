@@ -120,7 +120,9 @@ def _parser() -> argparse.ArgumentParser:
     hash_pin.add_argument("--stdin", action="store_true", help="read the PIN from stdin")
 
     bench = sub.add_parser("bench", help="benchmarks; results go to a file")
-    bench.add_argument("what", choices=("solve", "fuzz", "marker", "needle"))
+    bench.add_argument(
+        "what", choices=("solve", "fuzz", "marker", "needle", "soak", "console-fuzz")
+    )
     bench.add_argument("--out", type=Path, default=Path("bench-results"), help="output folder")
     bench.add_argument(
         "--frames", type=int, default=1_000_000, help="fuzz: mutated frames (default 1e6)"
@@ -130,6 +132,8 @@ def _parser() -> argparse.ArgumentParser:
         "--positions", type=int, default=200, help="marker: needle positions (default 200)"
     )
     bench.add_argument("--images", type=int, default=300, help="needle: held-out images")
+    bench.add_argument("--calibrations", type=int, default=200, help="soak: calibrations")
+    bench.add_argument("--lines", type=int, default=100_000, help="console-fuzz: input lines")
     return p
 
 
@@ -272,6 +276,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(bench.bench_marker(args.out, args.positions))
             elif args.what == "needle":
                 print(bench.bench_needle(args.out, args.images))
+            elif args.what == "soak":
+                print(bench.bench_soak(args.out, args.calibrations))
+            elif args.what == "console-fuzz":
+                print(bench.bench_console_fuzz(args.out, args.lines, args.seed))
             else:
                 print(bench.bench_solve(args.out))
             return 0

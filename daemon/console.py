@@ -414,3 +414,26 @@ def _count(args: list[str], default: int) -> int:
     if args and args[0].isdigit():
         return max(1, min(int(args[0]), 500))
     return default
+
+
+def recent_log() -> RecentLog:
+    """Keep the last log lines for the console's `log` command (one keeper per process)."""
+    logger = logging.getLogger("uscal")
+    for handler in logger.handlers:
+        if isinstance(handler, RecentLog):
+            return handler
+    keeper = RecentLog()
+    logger.addHandler(keeper)
+    return keeper
+
+
+async def serve_daemon(daemon: Daemon, console: Console | None, stop: asyncio.Event) -> None:
+    """The daemon and its console until `stop` is set."""
+    console_task = asyncio.create_task(console.run(), name="console") if console else None
+    try:
+        await daemon.run(stop)
+    finally:
+        if console_task is not None:
+            console_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await console_task

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import logging
 import signal
@@ -15,11 +14,12 @@ import numpy as np
 
 from uscal.daemon.capture.frames import CaptureError
 from uscal.daemon.config import SIM_PIN, Config, sim_config
-from uscal.daemon.console import Console, RecentLog
+from uscal.daemon.console import Console, recent_log, serve_daemon
 from uscal.daemon.geometry import load_geometry
 from uscal.daemon.publish import Publisher
 from uscal.daemon.service import Daemon
-from uscal.daemon.sim.rig import SimRig, build_rig, operate
+from uscal.daemon.sim.rig import SimRig, operate
+from uscal.daemon.sim.stack import build_sim_stack
 from uscal.daemon.store import Store
 
 log = logging.getLogger("uscal")
@@ -54,41 +54,12 @@ def open_hardware(config: Config) -> tuple[Any, Any]:
     return camera, UvcGrabber(config.ultrasound)
 
 
-def recent_log() -> RecentLog:
-    """Keep the last log lines for the console's `log` command (one keeper per process)."""
-    logger = logging.getLogger("uscal")
-    for handler in logger.handlers:
-        if isinstance(handler, RecentLog):
-            return handler
-    keeper = RecentLog()
-    logger.addHandler(keeper)
-    return keeper
-
-
-def stored_rig_id(config: Config, store: Store) -> Config:
-    """A rig id set from the console (kept in the store) wins over the config file's."""
-    rig_id = store.setting("rig_id")
-    return config.replace("rig", id=rig_id) if rig_id else config
-
-
-async def serve_daemon(daemon: Daemon, console: Console | None, stop: asyncio.Event) -> None:
-    """The daemon and its console until `stop` is set."""
-    console_task = asyncio.create_task(console.run(), name="console") if console else None
-    try:
-        await daemon.run(stop)
-    finally:
-        if console_task is not None:
-            console_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await console_task
-
-
 async def run_hardware(config: Config) -> int:
     recent = recent_log()
     geometry = load_geometry(config.rig.geometry)
     camera, ultrasound = open_hardware(config)
     store = Store(config.store.path)
-    config = stored_rig_id(config, store)
+    config = config.replace("rig", id=store.rig_id(config.rig.id))
     publisher = Publisher(config.zenoh, config.rig.id, store.calibration)
     daemon = Daemon(config, geometry, camera, ultrasound, store, publisher)
     console = Console(daemon, config.console, recent=recent) if config.console.port else None
@@ -123,23 +94,8 @@ async def run_sim(
     with tempfile.TemporaryDirectory(prefix="uscal-sim-") as tmp:
         state = state_dir or Path(tmp)
         state.mkdir(parents=True, exist_ok=True)
-        config = sim_config(config, state)
-        recent = recent_log()
-        rig, config = build_rig(config, state, points)
-        world = rig.world
-        store = Store(config.store.path)
-        config = stored_rig_id(config, store)
-        publisher = Publisher(config.zenoh, config.rig.id, store.calibration)
-        daemon = Daemon(
-            config,
-            world.geometry,
-            rig.camera,
-            rig.ultrasound,
-            store,
-            publisher,
-            extent=world.image_extent(),
-        )
-        console = Console(daemon, config.console, rig.console.open_port, recent)
+        stack = build_sim_stack(sim_config(config, state), state, points)
+        daemon, rig, console = stack.daemon, stack.rig, stack.console
         log.info("service console: picocom %s (PIN %s)", rig.console.path, SIM_PIN)
         stop = asyncio.Event()
         _stop_on_signals(stop)
@@ -173,8 +129,7 @@ async def run_sim(
         finally:
             stop.set()
             await runner
-            rig.stop()
-            store.close()
+            stack.close()
         return result
 
 

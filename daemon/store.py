@@ -244,6 +244,10 @@ class Store:
         )
         return [(float(t), str(a), json.loads(d)) for t, a, d in rows]
 
+    def rig_id(self, configured: str) -> str:
+        """A rig id set from the console (kept here) wins over the config file's."""
+        return self.setting("rig_id") or configured
+
     def setting(self, key: str) -> str | None:
         rows = self._read("SELECT value FROM settings WHERE key = ?", (key,))
         return str(rows[0][0]) if rows else None

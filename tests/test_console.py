@@ -288,3 +288,11 @@ def test_rollback_and_verify_from_the_console(tmp_path: Path) -> None:
             assert audit[0][1] == "rollback" and audit[0][2]["to"] == first
 
     asyncio.run(scenario())
+
+
+def test_console_fuzz_finds_no_crash() -> None:
+    from uscal.daemon.bench_soak import console_fuzz
+
+    result = console_fuzz(3000, seed=5)
+    assert result["crashes"] == 0, result["first_crash"]
+    assert result["lines"] > 500 and result["errors"] > 500  # both paths were exercised

@@ -141,3 +141,12 @@ def test_water_that_does_not_drain_refuses_the_camera_capture(tmp_path: Path) ->
             assert r.daemon.session is not None and r.daemon.session.pair_ids == []
 
     asyncio.run(scenario())
+
+
+def test_soak_of_three_calibrations_reports_resources() -> None:
+    from uscal.daemon.bench_soak import soak
+
+    result = soak(3, points=6)
+    assert result["published"] == 3
+    assert result["fd_growth"] <= 2  # no descriptor leaked per calibration
+    assert len(result["rss_mb_series"]) == 4

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from uscal.daemon.capture.frames import CaptureError
 from uscal.daemon.sim.world import SimWorld
 from uscal.firmware_bridge.sim.physics import Sink
+from uscal.models.needle.synth import erfc
 
 
 class SimUltrasound:
@@ -80,21 +81,10 @@ class SimUltrasound:
             rx, ry = xs - tip[0] - shift[0], ys - tip[1] - shift[1]
             along = rx * d[0] + ry * d[1]  # <= 0 behind the tip
             across = rx * n[0] + ry * n[1]
-            step = 0.5 * _erfc(along / (math.sqrt(2) * self.tip_blur_px))
+            step = 0.5 * erfc(along / (math.sqrt(2) * self.tip_blur_px))
             out += amplitude * np.exp(-(across**2) / (2 * 0.9**2)) * step
         return out
 
     def _floor(self, ys: NDArray[np.float64]) -> NDArray[np.float64]:
         floor_row = self.world.crop[3] - 14.0
         return 0.5 * np.exp(-((ys - floor_row) ** 2) / (2 * 2.0**2))
-
-
-def _erfc(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Complementary error function (Abramowitz-Stegun 7.1.26, |error| < 1.5e-7)."""
-    z = np.abs(x)
-    t = 1.0 / (1.0 + 0.3275911 * z)
-    poly = t * (
-        0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429)))
-    )
-    erfc_pos = poly * np.exp(-z * z)
-    return np.asarray(np.where(x >= 0, erfc_pos, 2.0 - erfc_pos), np.float64)

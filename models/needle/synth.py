@@ -37,7 +37,7 @@ class Sample:
     insertion: str  # "left" or "right": the side the needle comes from
 
 
-def _erfc(x: Array) -> Array:
+def erfc(x: Array) -> Array:
     """Complementary error function (Abramowitz-Stegun 7.1.26, |error| < 1.5e-7)."""
     z = np.abs(x)
     t = 1.0 / (1.0 + 0.3275911 * z)
@@ -154,7 +154,7 @@ def render(
         along = rx * d[0] + ry * d[1]  # <= 0 behind the tip
         across = -rx * d[1] + ry * d[0]
         inside_image = along > -length - 2
-        shaft = np.exp(-(across**2) / (2 * width**2)) * 0.5 * _erfc(along / (math.sqrt(2) * blur))
+        shaft = np.exp(-(across**2) / (2 * width**2)) * 0.5 * erfc(along / (math.sqrt(2) * blur))
         bevel = 1.0 + rng.uniform(0.1, 0.5) * np.exp(-((along + 2.0) ** 2) / 4.0)
         wobble = 1.0 + 0.15 * np.sin(along / rng.uniform(4, 12) + rng.uniform(0, 6))
         needle_echo = amp * shaft * bevel * wobble * inside_image
