@@ -3,7 +3,7 @@
 `solve`: solver timings for 10, 100 and 1000 pairs. `fuzz`: mutated MCU frames through the
 host decoder (crashes, throughput). `marker`: marker error against the simulated ground truth
 and the time to locate it. `needle`: the needle detectors on held-out images. `soak` and
-`console-fuzz`: see bench_soak.py.
+`console-fuzz`: see bench_soak.py. `faults`: see bench_faults.py.
 """
 
 from __future__ import annotations
@@ -269,4 +269,19 @@ def bench_console_fuzz(out_dir: Path, lines: int, seed: int) -> str:
         f"console fuzz: {lines} inputs in {result['seconds']:.1f} s: {result['crashes']} crashes, "
         f"{result['lines']} lines dispatched, {result['errors']} refused as junk, "
         f"{result['cancelled']} cancelled; written to {path}"
+    )
+
+
+def bench_faults(out_dir: Path, kills: int, seed: int) -> str:
+    """kill -9 at random moments of simulated sessions, then restarts: what survived."""
+    from uscal.daemon.bench_faults import faults
+
+    r = faults(kills, seed)
+    path = _write(out_dir, "faults.json", {"machine": platform.machine(), **r})
+    return (
+        f"faults: {r['survived']}/{kills} kills survived; {r['lost_pairs']} of "
+        f"{r['acknowledged_pairs']} acknowledged pairs lost, {r['integrity_failures']} integrity "
+        f"failures, {r['bad_calibrations']} bad calibrations; {r['restarts_published']} restarts "
+        f"published ({r['resumed_sessions']} resumed a session), median restart-to-publish "
+        f"{r['restart_s_median']:.1f} s; written to {path}"
     )

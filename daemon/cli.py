@@ -121,7 +121,7 @@ def _parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="benchmarks; results go to a file")
     bench.add_argument(
-        "what", choices=("solve", "fuzz", "marker", "needle", "soak", "console-fuzz")
+        "what", choices=("solve", "fuzz", "marker", "needle", "soak", "console-fuzz", "faults")
     )
     bench.add_argument("--out", type=Path, default=Path("bench-results"), help="output folder")
     bench.add_argument(
@@ -134,6 +134,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--images", type=int, default=300, help="needle: held-out images")
     bench.add_argument("--calibrations", type=int, default=200, help="soak: calibrations")
     bench.add_argument("--lines", type=int, default=100_000, help="console-fuzz: input lines")
+    bench.add_argument("--kills", type=int, default=100, help="faults: kill -9 rounds")
     return p
 
 
@@ -278,6 +279,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(bench.bench_needle(args.out, args.images))
             elif args.what == "soak":
                 print(bench.bench_soak(args.out, args.calibrations))
+            elif args.what == "faults":
+                print(bench.bench_faults(args.out, args.kills, args.seed))
             elif args.what == "console-fuzz":
                 print(bench.bench_console_fuzz(args.out, args.lines, args.seed))
             else:

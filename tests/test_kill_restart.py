@@ -57,3 +57,15 @@ def test_every_acknowledged_pair_survives_kill_9_and_the_session_resumes(tmp_pat
     with sqlite3.connect(tmp_path / "uscal.db") as db:
         session_of = db.execute("SELECT session_id FROM calibrations").fetchall()
     assert session_of == [(1,)]  # the resumed session's pairs went into the calibration
+
+
+@pytest.mark.slow
+def test_bench_faults_round_checks_the_database_and_the_restart(tmp_path: Path) -> None:
+    from uscal.daemon.bench import bench_faults
+
+    line = bench_faults(tmp_path, kills=1, seed=3)
+    figures = json.loads((tmp_path / "faults.json").read_text())
+    (round_,) = figures["rounds"]
+    assert round_["integrity_ok"] and round_["lost_pairs"] == 0
+    assert round_["restart_published"]
+    assert figures["survived"] == 1 and "1/1 kills survived" in line
