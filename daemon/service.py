@@ -124,6 +124,7 @@ class Daemon:
         self.listeners: list[Callable[[dict[str, Any]], None]] = []  # e.g. the console
         self.started = time.time()
         self.notifier = Notifier()
+        self.stopping = False
         # The needle model loads here, before READY=1: a bad model file stops start-up.
         self.detector = load_detector(config.ultrasound.detector, config.ultrasound.model_threads)
 
@@ -143,6 +144,7 @@ class Daemon:
         try:
             await stop.wait()
         finally:
+            self.stopping = True  # the link closing now is the shutdown, not a fault
             self.notifier.stopping()
             tasks = (link_task, status_task, watchdog_task, *self._tasks)
             for task in tasks:
@@ -266,7 +268,7 @@ class Daemon:
                 self.spawn(self._led(m.LED_OK if self.session else m.LED_IDLE))
                 self._say("mcu", f"rig board connected ({ev.reason})")
                 self._clear_fault("mcu", "rig board is back")
-            else:
+            elif not self.stopping:
                 self._set_fault("mcu", f"rig board lost: {ev.reason}")
             return
         assert isinstance(ev, Message)
