@@ -28,7 +28,10 @@ def zenoh_config(cfg: ZenohConfig) -> dict[str, Any]:
     if cfg.listen:
         conf["listen"] = {"endpoints": list(cfg.listen)}
     if cfg.connect:
-        conf["connect"] = {"endpoints": list(cfg.connect)}
+        # Retry at most every second, so the daemon is back within ~1 s of a router restart
+        # (zenoh's default back-off took 2.5 s after an 8 s outage here).
+        retry = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
+        conf["connect"] = {"endpoints": list(cfg.connect), "retry": retry}
     return conf
 
 
