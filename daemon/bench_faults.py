@@ -13,6 +13,7 @@ import json
 import random
 import re
 import signal
+import socket
 import sqlite3
 import subprocess
 import sys
@@ -53,7 +54,14 @@ def _check(state: Path, acknowledged: int) -> dict[str, Any]:
     }
 
 
-def one_kill(rng: random.Random, port: int) -> dict[str, Any]:
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def one_kill(rng: random.Random) -> dict[str, Any]:
+    port = _free_port()
     with tempfile.TemporaryDirectory(prefix="uscal-kill-") as tmp:
         state = Path(tmp)
         proc = subprocess.Popen(
@@ -86,9 +94,9 @@ def one_kill(rng: random.Random, port: int) -> dict[str, Any]:
         return result
 
 
-def faults(kills: int, seed: int = 1, port: int = 7461) -> dict[str, Any]:
+def faults(kills: int, seed: int = 1) -> dict[str, Any]:
     rng = random.Random(seed)
-    rounds = [one_kill(rng, port) for _ in range(kills)]
+    rounds = [one_kill(rng) for _ in range(kills)]
     survived = [
         r
         for r in rounds

@@ -270,6 +270,7 @@ class Daemon:
                 self._clear_fault("mcu", "rig board is back")
             elif not self.stopping:
                 self._set_fault("mcu", f"rig board lost: {ev.reason}")
+                self._level_changed.set()  # a capture waiting on the water level stops now
             return
         assert isinstance(ev, Message)
         if ev.type == m.BRACKET:
@@ -370,6 +371,12 @@ class Daemon:
         deadline = time.monotonic() + timeout
         while self.level != level:
             self._level_changed.clear()
+            if not self.link.connected:
+                raise Rejection(
+                    "mcu",
+                    f"the rig board was lost while the sink should {what} (its firmware stops "
+                    "the pump): reconnect it and capture again",
+                )
             if self.pump_fault is not None:
                 raise Rejection(
                     "water",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import sqlite3
+import time
 from pathlib import Path
 
 from tests.conftest import running_sim
@@ -150,3 +151,36 @@ def test_soak_of_three_calibrations_reports_resources() -> None:
     assert result["published"] == 3
     assert result["fd_growth"] <= 2  # no descriptor leaked per calibration
     assert len(result["rss_mb_series"]) == 4
+
+
+def test_mcu_unplugged_mid_capture_refuses_it_and_the_next_one_works(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with running_sim(tmp_path, points=6, sim={"pump_s": 3.0}) as r:
+            assert await _press(r.rig, m.BUTTON_CALIBRATE) == m.LED_OK
+            r.rig.sink.set_pump(m.PUMP_FILL)  # water in the sink: the capture must drain first
+            await asyncio.sleep(1.0)
+            r.rig.sink.set_pump(m.PUMP_STOP)
+            r.rig.world.needle = 0
+            r.rig.mcu.press(m.BUTTON_CAPTURE, 0.06)
+            for _ in range(200):
+                if r.daemon.state == State.CAPTURING:
+                    break
+                await asyncio.sleep(0.01)
+            assert r.daemon.state == State.CAPTURING
+            started = time.monotonic()
+            r.rig.mcu.unplug()  # the USB cable comes out while the sink drains
+            for _ in range(400):
+                if "rig board was lost while the sink should drain" in r.daemon.last_message:
+                    break
+                await asyncio.sleep(0.01)
+            assert "reconnect it and capture again" in r.daemon.last_message
+            assert time.monotonic() - started < r.config.mcu.heartbeat_timeout_s + 1.5
+            assert r.daemon.state == State.FAULT and "mcu" in r.daemon.faults
+            assert r.daemon.session is not None and r.daemon.session.pair_ids == []
+            r.rig.mcu.plug()
+            assert await r.daemon.link.wait_connected(5.0)
+            await asyncio.sleep(0.3)
+            assert r.daemon.state == State.COLLECTING and not r.daemon.faults
+            assert await _press(r.rig, m.BUTTON_CAPTURE) == m.LED_OK
+
+    asyncio.run(scenario())
