@@ -61,6 +61,12 @@ class StoreError(RuntimeError):
     """The database cannot be opened or written, with the path and the cause."""
 
 
+def _hint(exc: sqlite3.Error) -> str:
+    if getattr(exc, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL:
+        return " (the state directory's disk is full: free space there; nothing stored is lost)"
+    return ""
+
+
 @dataclass(frozen=True)
 class Pair:
     id: int
@@ -104,7 +110,7 @@ class Store:
             try:
                 cur = self._db.execute(sql, args)
             except sqlite3.Error as exc:
-                raise StoreError(f"cannot write to {self.path}: {exc}") from exc
+                raise StoreError(f"cannot write to {self.path}: {exc}{_hint(exc)}") from exc
             return int(cur.lastrowid or 0)
 
     def _read(self, sql: str, args: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:

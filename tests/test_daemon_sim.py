@@ -184,3 +184,23 @@ def test_mcu_unplugged_mid_capture_refuses_it_and_the_next_one_works(tmp_path: P
             assert await _press(r.rig, m.BUTTON_CAPTURE) == m.LED_OK
 
     asyncio.run(scenario())
+
+
+def test_a_full_disk_is_a_store_error_that_says_so(tmp_path: Path) -> None:
+    from uscal.daemon.store import Store, StoreError
+
+    store = Store(tmp_path / "uscal.db")
+    sid = store.open_session(1, 2, 10)
+    pages = store._db.execute("PRAGMA page_count").fetchone()[0]
+    store._db.execute(f"PRAGMA max_page_count = {pages}")  # SQLITE_FULL, as on a full disk
+    try:
+        for _ in range(50):
+            store.add_pair(sid, (1.0, 2.0), (3.0, 4.0, 5.0), {"pad": "x" * 3000})
+    except StoreError as exc:
+        assert "disk is full: free space there; nothing stored is lost" in str(exc)
+    else:
+        raise AssertionError("the page limit never filled the database")
+    finally:
+        store.close()
+    with sqlite3.connect(tmp_path / "uscal.db") as db:
+        assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
