@@ -80,7 +80,6 @@ class Console:
         self._window: collections.deque[float] = collections.deque()
         self._flood_warned = False
         self._lost = asyncio.Event()
-        self.lines_handled = 0
         self.errors = 0
         self.reads: dict[str, tuple[Handler, str]] = {
             "help": (self._help, "this list"),
@@ -214,7 +213,6 @@ class Console:
 
     # -- lines --------------------------------------------------------------------------------
     async def _handle(self, text: str) -> None:
-        self.lines_handled += 1
         try:
             reply = await self._dispatch(text)
         except Exception as exc:  # a bug in one command must not end the console
