@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -56,3 +57,11 @@ class DepthColourFrame:
 
 class CaptureError(RuntimeError):
     """A device that cannot deliver frames (unplugged, frozen, not found), with the remedy."""
+
+
+def lost_device(log: logging.Logger, reason: str) -> CaptureError:
+    """The error for a device that stopped delivering (logged once here); the backends
+    reopen it on their next grab or check."""
+    message = f"{reason}: is it unplugged? It is reopened when it returns"
+    log.warning("%s", message)
+    return CaptureError(message)

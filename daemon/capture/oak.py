@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from uscal.daemon.capture.frames import CaptureError, DepthColourFrame, Intrinsics
+from uscal.daemon.capture.frames import CaptureError, DepthColourFrame, Intrinsics, lost_device
 from uscal.daemon.config import CameraConfig
 
 log = logging.getLogger("uscal.camera")
@@ -155,8 +155,8 @@ class OakCamera:
         return queue
 
     def _lost(self, reason: str) -> None:
-        self.last_error = f"{reason}: is it unplugged? It is reopened when it returns"
-        log.warning("%s", self.last_error)
+        error = lost_device(log, reason)
+        self.last_error = str(error)
         pipeline, self._pipeline, self._queue = self._pipeline, None, None
         if pipeline is not None:
             try:
@@ -164,4 +164,4 @@ class OakCamera:
                 pipeline.wait()
             except RuntimeError as exc:
                 log.debug("stopping the OAK pipeline: %s", exc)
-        raise CaptureError(self.last_error)
+        raise error

@@ -26,7 +26,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from uscal.daemon.capture.frames import CaptureError, DepthColourFrame, Intrinsics
+from uscal.daemon.capture.frames import CaptureError, DepthColourFrame, Intrinsics, lost_device
 from uscal.daemon.config import CameraConfig
 
 log = logging.getLogger("uscal.camera")
@@ -180,10 +180,10 @@ class RealSenseCamera:
         return self._source
 
     def _lost(self, reason: str) -> None:
-        self.last_error = f"{reason}: is it unplugged? It is reopened when it returns"
-        log.warning("%s", self.last_error)
+        error = lost_device(log, reason)
+        self.last_error = str(error)
         self._close()
-        raise CaptureError(self.last_error)
+        raise error
 
     def _close(self) -> None:
         source, self._source = self._source, None

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from uscal.daemon.capture.frames import CaptureError
+from uscal.daemon.capture.frames import CaptureError, lost_device
 from uscal.daemon.config import UltrasoundConfig
 
 log = logging.getLogger("uscal.ultrasound")
@@ -149,9 +149,9 @@ class UvcGrabber:
         return capture
 
     def _lost(self, reason: str) -> None:
-        self.last_error = f"{reason}: is it unplugged? It is reopened when it returns"
-        log.warning("%s", self.last_error)
+        error = lost_device(log, reason)
+        self.last_error = str(error)
         capture, self._capture = self._capture, None
         if capture is not None:
             capture.release()
-        raise CaptureError(self.last_error)
+        raise error
