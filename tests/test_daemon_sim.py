@@ -162,11 +162,12 @@ def test_mcu_unplugged_mid_capture_refuses_it_and_the_next_one_works(tmp_path: P
             r.rig.sink.set_pump(m.PUMP_STOP)
             r.rig.world.needle = 0
             r.rig.mcu.press(m.BUTTON_CAPTURE, 0.06)
-            for _ in range(200):
-                if r.daemon.state == State.CAPTURING:
+            for _ in range(300):  # until the board runs the pump to drain
+                if r.rig.mcu.hal.pump == m.PUMP_DRAIN:
                     break
                 await asyncio.sleep(0.01)
-            assert r.daemon.state == State.CAPTURING
+            assert r.daemon.state == State.CAPTURING and r.rig.mcu.hal.pump == m.PUMP_DRAIN
+            await asyncio.sleep(0.2)  # the drain command's ACK reaches the host: now it waits
             started = time.monotonic()
             r.rig.mcu.unplug()  # the USB cable comes out while the sink drains
             for _ in range(400):
