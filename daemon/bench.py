@@ -3,7 +3,7 @@
 `solve`: solver timings for 10, 100 and 1000 pairs. `fuzz`: mutated MCU frames through the
 host decoder (crashes, throughput). `marker`: marker error against the simulated ground truth
 and the time to locate it. `needle`: the needle detectors on held-out images. `soak` and
-`console-fuzz`: see bench_soak.py. `faults`: see bench_faults.py.
+`console-fuzz`: see bench_soak.py. `faults`: see bench_faults.py. `recovery`: see bench_recovery.py.
 """
 
 from __future__ import annotations
@@ -285,3 +285,25 @@ def bench_faults(out_dir: Path, kills: int, seed: int) -> str:
         f"published ({r['resumed_sessions']} resumed a session), median restart-to-publish "
         f"{r['restart_s_median']:.1f} s; written to {path}"
     )
+
+
+def bench_recovery(out_dir: Path) -> str:
+    """Each device fault once on the simulated rig: survived, and how long recovery took."""
+    from uscal.daemon.bench_recovery import recovery
+
+    results = recovery()
+    path = _write(out_dir, "recovery.json", {"machine": platform.machine(), **results})
+
+    def seconds(value: float | None) -> str:
+        return "never" if value is None else f"{value:.2f} s"
+
+    lines = []
+    for name, r in results.items():
+        if "skipped" in r:
+            lines.append(f"  {name}: skipped ({r['skipped']})")
+            continue
+        detail = f"recovered in {seconds(r['recovery_s'])}"
+        if "detect_s" in r:
+            detail = f"seen in {seconds(r['detect_s'])}, " + detail
+        lines.append(f"  {name}: {'survived' if r['survived'] else 'NOT SURVIVED'}, {detail}")
+    return "\n".join([f"recovery (written to {path}):", *lines])

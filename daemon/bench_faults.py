@@ -13,7 +13,6 @@ import json
 import random
 import re
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
@@ -24,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from uscal.client import SignatureError, load_public_key, verify
+from uscal.daemon.sim.stack import free_port
 
 
 def _sim(state: Path, port: int, *extra: str) -> list[str]:
@@ -54,14 +54,8 @@ def _check(state: Path, acknowledged: int) -> dict[str, Any]:
     }
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def one_kill(rng: random.Random) -> dict[str, Any]:
-    port = _free_port()
+    port = free_port()
     with tempfile.TemporaryDirectory(prefix="uscal-kill-") as tmp:
         state = Path(tmp)
         proc = subprocess.Popen(

@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import os
 import random
-import socket
 import string
 import tempfile
 import threading
@@ -21,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from uscal.daemon.config import Config, sim_config
-from uscal.daemon.sim.stack import build_sim_stack
+from uscal.daemon.sim.stack import build_sim_stack, free_port, running_sim
 
 
 def _resources() -> dict[str, float]:
@@ -35,39 +34,20 @@ def _resources() -> dict[str, float]:
     }
 
 
-def _sim_config(state: Path) -> Config:
-    """The simulation's config with Zenoh on a free loopback port."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = int(s.getsockname()[1])
-    return sim_config(Config(), state).replace("zenoh", listen=[f"tcp/127.0.0.1:{port}"])
-
-
 async def _soak(calibrations: int, points: int) -> dict[str, Any]:
-    from uscal.daemon.console import serve_daemon
     from uscal.daemon.sim.rig import operate
 
     with tempfile.TemporaryDirectory(prefix="uscal-soak-") as tmp:
-        config = _sim_config(Path(tmp)).replace("session", points=points, min_points=min(6, points))
-        stack = build_sim_stack(config.replace("quality", bootstrap=50), Path(tmp), points)
-        daemon, rig = stack.daemon, stack.rig
-        stop = asyncio.Event()
-        task = asyncio.create_task(serve_daemon(daemon, stack.console, stop))
         samples = []
         published = 0
         started = time.monotonic()
-        try:
-            await daemon.link.wait_connected(10.0)
-            await asyncio.sleep(0.5)
+        async with running_sim(Path(tmp), points, quality={"bootstrap": 50}) as stack:
+            await asyncio.sleep(0.2)
             samples.append(_resources())
             for _ in range(calibrations):
-                rig.world.needle = 0
-                published += await operate(rig, points)
+                stack.rig.world.needle = 0
+                published += await operate(stack.rig, points)
                 samples.append(_resources())
-        finally:
-            stop.set()
-            await task
-            stack.close()
         return {
             "calibrations": calibrations,
             "published": published,
@@ -114,7 +94,10 @@ async def _console_fuzz(lines: int, seed: int) -> dict[str, Any]:
     rng = random.Random(seed)
     with tempfile.TemporaryDirectory(prefix="uscal-fuzz-") as tmp:
         # A low lockout so the fuzzer also exercises locked and unlocked paths.
-        config = _sim_config(Path(tmp)).replace("console", lockout_s=1.0, max_lines_per_s=10_000)
+        config = sim_config(Config(), Path(tmp)).replace(
+            "zenoh", listen=[f"tcp/127.0.0.1:{free_port()}"]
+        )
+        config = config.replace("console", lockout_s=1.0, max_lines_per_s=10_000)
         stack = build_sim_stack(config, Path(tmp), 6)
         console = stack.console  # not started: lines go straight to its editor and dispatcher
         crashes, first, counts = 0, "", {"lines": 0, "errors": 0, "cancelled": 0}

@@ -121,7 +121,8 @@ def _parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="benchmarks; results go to a file")
     bench.add_argument(
-        "what", choices=("solve", "fuzz", "marker", "needle", "soak", "console-fuzz", "faults")
+        "what",
+        choices=("solve", "fuzz", "marker", "needle", "soak", "console-fuzz", "faults", "recovery"),
     )
     bench.add_argument("--out", type=Path, default=Path("bench-results"), help="output folder")
     bench.add_argument(
@@ -281,6 +282,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(bench.bench_soak(args.out, args.calibrations))
             elif args.what == "faults":
                 print(bench.bench_faults(args.out, args.kills, args.seed))
+            elif args.what == "recovery":
+                print(bench.bench_recovery(args.out))
             elif args.what == "console-fuzz":
                 print(bench.bench_console_fuzz(args.out, args.lines, args.seed))
             else:

@@ -44,6 +44,9 @@ class RigConfig:
 class StoreConfig:
     path: str = _opt("/var/lib/uscal/uscal.db")
     signing_key: str = _opt("", doc="Ed25519 key file; empty: signing.key beside the database")
+    min_free_mb: float = _opt(
+        16.0, lo=0.0, hi=1e6, doc="below this free space new sessions are refused (a fault)"
+    )
 
     @property
     def signing_key_path(self) -> Path:
@@ -308,7 +311,8 @@ def sim_config(base: Config | None = None, state_dir: Path | None = None) -> Con
         ultrasound=dataclasses.replace(c.ultrasound, backend="sim"),
     )
     if state_dir is not None:
-        c = dataclasses.replace(c, store=StoreConfig(path=str(state_dir / "uscal.db")))
+        store = dataclasses.replace(c.store, path=str(state_dir / "uscal.db"), signing_key="")
+        c = dataclasses.replace(c, store=store)
     if not c.console.pin_hash:
         from uscal.daemon.pin import hash_pin
 

@@ -134,6 +134,7 @@ class Daemon:
         if self.last_calibration is not None:
             self.publisher.set_current(self.last_calibration, announce=True)
         self._resume_interrupted()
+        self._check_free_space()
         await self._check_devices(("camera", "ultrasound"))
         link_task = asyncio.create_task(self.link.run(), name="mcu-link")
         status_task = asyncio.create_task(self._status_loop(), name="status")
@@ -209,6 +210,7 @@ class Daemon:
             self.publisher.status(self.get_status())
             self.notifier.status(self.status_line())
             await asyncio.sleep(self.config.zenoh.status_period_s)
+            self._check_free_space()
             await self._check_devices(
                 tuple(d for d in ("camera", "ultrasound") if d in self.faults)
             )
@@ -221,6 +223,9 @@ class Daemon:
         """Go to `state`, or stay in FAULT while a device is missing."""
         self.state = State.FAULT if self.faults else state
 
+    def _resting_state(self) -> State:
+        return State.COLLECTING if self.session else State.IDLE
+
     def _set_fault(self, device: str, reason: str) -> None:
         new = device not in self.faults
         self.faults[device] = reason
@@ -232,8 +237,8 @@ class Daemon:
     def _clear_fault(self, device: str, message: str) -> None:
         if self.faults.pop(device, None) is None:
             return
-        if not self.faults:
-            self.state = State.COLLECTING if self.session else State.IDLE
+        if not self.faults and not self._busy:  # a running capture or solve settles itself
+            self.state = self._resting_state()
             self.spawn(self._led(m.LED_OK if self.session else m.LED_IDLE))
         self._say("recovered", message, device=device)
 
@@ -249,6 +254,26 @@ class Daemon:
                 self._set_fault(name, str(exc))
             else:
                 self._clear_fault(name, f"{name} is back")
+
+    def _check_free_space(self) -> None:
+        """Too little free space for the state directory is the store's fault: no new session
+        starts (an open one may still finish), the current calibration is still served."""
+        where = self.store.path.parent
+        need_mb = self.config.store.min_free_mb
+        try:
+            free_mb = self.store.free_bytes() / 1e6
+        except OSError as exc:
+            self._set_fault("store", f"cannot read the free space of {where}: {exc}")
+            return
+        if free_mb < need_mb:
+            self._set_fault(
+                "store",
+                f"only {free_mb:.1f} MB free for {where} (at least {need_mb:g} MB needed): "
+                "free space there; new sessions are refused, the current calibration is still "
+                "served",
+            )
+        else:
+            self._clear_fault("store", f"{free_mb:.0f} MB free for {where}: sessions can start")
 
     def _say(self, kind: str, message: str, **fields: Any) -> None:
         self.last_message = message
@@ -337,13 +362,13 @@ class Daemon:
             self.geometry.T_camera_from_probe(*self.holes)
         except GeometryError as exc:
             return self._refuse(str(exc))
+        if "store" in self.faults:
+            return self._refuse(f"no new session: {self.faults['store']}")
         target = self.config.session.points
         try:
             sid = self.store.open_session(self.holes[0], self.holes[1], target)
         except StoreError as exc:
-            self._set_fault("store", f"{exc}: new sessions refused")
-            return False
-        self._clear_fault("store", "the store accepts writes again")
+            return self._refuse(f"no new session: {exc}")
         self.session = SessionState(sid, self.holes, target)
         self._settle(State.COLLECTING)
         self.spawn(self._led(m.LED_OK))
@@ -353,7 +378,11 @@ class Daemon:
     def abort(self, reason: str) -> None:
         if self.session is None:
             return
-        self.store.close_session(self.session.id, "aborted", reason)
+        try:
+            self.store.close_session(self.session.id, "aborted", reason)
+        except StoreError as exc:
+            self._refuse(f"{exc}: session {self.session.id} stays open; free space and abort again")
+            return
         self._say("aborted", f"session {self.session.id} aborted: {reason}")
         self.session = None
         self._settle(State.IDLE)
@@ -399,7 +428,7 @@ class Daemon:
         if s is None:
             self._refuse("no session open: press CALIBRATE first")
             return
-        if self._busy or self.state == State.SOLVING:
+        if self._busy:
             self._refuse("a capture or solve is running: wait for the LED")
             return
         missing = [f"{d}: {self.faults[d]}" for d in CAPTURE_DEVICES if d in self.faults]
@@ -521,7 +550,7 @@ class Daemon:
         if cal is None:
             self._refuse("no calibration to verify: calibrate first")
             return None
-        if self._busy or self.state in (State.CAPTURING, State.SOLVING):
+        if self._busy:
             self._refuse("busy: wait for the running capture or solve")
             return None
         missing = [f"{d}: {self.faults[d]}" for d in CAPTURE_DEVICES if d in self.faults]
@@ -538,6 +567,8 @@ class Daemon:
             return None
         finally:
             self._busy = False
+            if self.state == State.FAULT:  # a fault that cleared while it measured
+                self._settle(self._resting_state())
         # The bracket may sit in other holes than at calibration: use today's T_camera_from_probe.
         T_camera_from_image = self.geometry.T_camera_from_probe(*self.holes) @ np.array(
             cal["T_probe_from_image"]
@@ -558,7 +589,7 @@ class Daemon:
 
     def rollback(self, cal_id: str, who: str) -> bool:
         """Make an earlier calibration current again: explicit, logged, published."""
-        if self.state in (State.CAPTURING, State.SOLVING):
+        if self._busy:
             return self._refuse("busy: wait for the running capture or solve")
         try:
             payload = self.store.set_current(cal_id, f"rollback by {who}")
@@ -574,7 +605,10 @@ class Daemon:
         """Rename the rig: kept in the store, Zenoh keys move to uscal/<rig_id>/..."""
         if not RIG_ID.fullmatch(rig_id):
             return self._refuse(f"rig id {rig_id!r}: use 1-32 of a-z, 0-9, '-' and '_'")
-        self.store.set_setting("rig_id", rig_id)
+        try:
+            self.store.set_setting("rig_id", rig_id)
+        except StoreError as exc:
+            return self._refuse(f"rig id not changed: {exc}")
         old = self.config.rig.id
         self.config = self.config.replace("rig", id=rig_id)
         self.publisher.close()
@@ -590,7 +624,7 @@ class Daemon:
         if s is None:
             self._refuse("no session open")
             return
-        if self._busy or self.state in (State.CAPTURING, State.SOLVING):
+        if self._busy:
             self._refuse("a capture or solve is running: wait for the LED")
             return
         if len(s.pair_ids) < self.config.session.min_points:
@@ -600,6 +634,13 @@ class Daemon:
             )
             return
         self.state = State.SOLVING
+        self._busy = True  # captures, verify and rollback wait, whatever state a fault shows
+        try:
+            await self._solve_and_publish(s)
+        finally:
+            self._busy = False
+
+    async def _solve_and_publish(self, s: SessionState) -> None:
         pairs = self.store.pairs(s.id)
         T_cp = self.geometry.T_camera_from_probe(*s.holes)
         q = self.config.quality
@@ -621,7 +662,11 @@ class Daemon:
         if problems:
             self._settle(State.COLLECTING)
             drop = [pairs[i].id for i in cal.outliers]
-            self.store.discard_pairs(drop)
+            try:
+                self.store.discard_pairs(drop)
+            except StoreError as exc:
+                self._refuse(f"calibration refused ({'; '.join(problems)}), and {exc}")
+                return
             s.pair_ids = [pid for pid in s.pair_ids if pid not in drop]
             self._say(
                 "rejected",
@@ -646,9 +691,12 @@ class Daemon:
         try:
             self.store.add_calibration(cal_id, s.id, payload)
         except StoreError as exc:
-            self._set_fault("store", f"{exc}: calibration not published")
+            self._settle(State.COLLECTING)
+            self._refuse(
+                f"{exc}: calibration {cal_id} was not stored, so it is not published; "
+                "the session's pairs are kept: free space, then finish again"
+            )
             return
-        self.store.close_session(s.id, "published", cal_id)
         self.session = None
         self.last_calibration = payload
         self.publisher.set_current(payload)

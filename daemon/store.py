@@ -6,10 +6,13 @@ restart; calibrations are immutable rows and "current" is a pointer to one of th
 
 from __future__ import annotations
 
+import contextlib
 import json
+import shutil
 import sqlite3
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -113,9 +116,33 @@ class Store:
                 raise StoreError(f"cannot write to {self.path}: {exc}{_hint(exc)}") from exc
             return int(cur.lastrowid or 0)
 
+    @contextlib.contextmanager
+    def _transaction(self, what: str) -> Iterator[sqlite3.Connection]:
+        """BEGIN IMMEDIATE ... COMMIT; on any SQLite error roll back and raise StoreError."""
+        with self._lock:
+            try:
+                self._db.execute("BEGIN IMMEDIATE")
+                yield self._db
+                self._db.execute("COMMIT")
+            except sqlite3.Error as exc:
+                if self._db.in_transaction:
+                    self._db.execute("ROLLBACK")
+                raise StoreError(f"cannot {what} in {self.path}: {exc}{_hint(exc)}") from exc
+            except BaseException:
+                if self._db.in_transaction:
+                    self._db.execute("ROLLBACK")
+                raise
+
     def _read(self, sql: str, args: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
         with self._lock:
-            return list(self._db.execute(sql, args).fetchall())
+            try:
+                return list(self._db.execute(sql, args).fetchall())
+            except sqlite3.Error as exc:
+                raise StoreError(f"cannot read {self.path}: {exc}") from exc
+
+    def free_bytes(self) -> int:
+        """Free space on the state directory's filesystem, for an unprivileged writer."""
+        return shutil.disk_usage(self.path.parent).free
 
     # -- sessions --------------------------------------------------------------------------
     def open_session(self, camera_hole: int, probe_hole: int, target: int) -> int:
@@ -153,8 +180,8 @@ class Store:
         )
 
     def discard_pairs(self, pair_ids: list[int]) -> None:
-        for pid in pair_ids:
-            self._write("UPDATE pairs SET discarded = 1 WHERE id = ?", (pid,))
+        with self._transaction("discard pairs") as db:
+            db.executemany("UPDATE pairs SET discarded = 1 WHERE id = ?", [(p,) for p in pair_ids])
 
     def pairs(self, session_id: int) -> list[Pair]:
         rows = self._read(
@@ -165,25 +192,22 @@ class Store:
         return [Pair(int(r[0]), *(float(v) for v in r[1:])) for r in rows]
 
     # -- calibrations ----------------------------------------------------------------------
-    def add_calibration(self, cal_id: str, session_id: int | None, payload: dict[str, Any]) -> None:
-        """Store a calibration and make it current, in one transaction."""
-        with self._lock:
-            try:
-                self._db.execute("BEGIN IMMEDIATE")
-                self._db.execute(
-                    "INSERT INTO calibrations (id, created, session_id, payload) "
-                    "VALUES (?, ?, ?, ?)",
-                    (cal_id, time.time(), session_id, json.dumps(payload)),
-                )
-                self._db.execute(
-                    "INSERT INTO current (slot, calibration_id) VALUES (0, ?) "
-                    "ON CONFLICT(slot) DO UPDATE SET calibration_id = excluded.calibration_id",
-                    (cal_id,),
-                )
-                self._db.execute("COMMIT")
-            except sqlite3.Error as exc:
-                self._db.execute("ROLLBACK")
-                raise StoreError(f"cannot store calibration in {self.path}: {exc}") from exc
+    def add_calibration(self, cal_id: str, session_id: int, payload: dict[str, Any]) -> None:
+        """Store a calibration, make it current and close its session, in one transaction."""
+        with self._transaction("store the calibration") as db:
+            db.execute(
+                "INSERT INTO calibrations (id, created, session_id, payload) VALUES (?, ?, ?, ?)",
+                (cal_id, time.time(), session_id, json.dumps(payload)),
+            )
+            db.execute(
+                "INSERT INTO current (slot, calibration_id) VALUES (0, ?) "
+                "ON CONFLICT(slot) DO UPDATE SET calibration_id = excluded.calibration_id",
+                (cal_id,),
+            )
+            db.execute(
+                "UPDATE sessions SET ended = ?, state = 'published', outcome = ? WHERE id = ?",
+                (time.time(), cal_id, session_id),
+            )
 
     def calibration(self, cal_id: str) -> dict[str, Any] | None:
         rows = self._read("SELECT payload FROM calibrations WHERE id = ?", (cal_id,))
@@ -223,25 +247,19 @@ class Store:
         if payload is None:
             raise StoreError(f"no calibration {cal_id!r} in the store (see `history`)")
         before = self.current()
-        with self._lock:
-            try:
-                self._db.execute("BEGIN IMMEDIATE")
-                self._db.execute(
-                    "INSERT INTO current (slot, calibration_id) VALUES (0, ?) "
-                    "ON CONFLICT(slot) DO UPDATE SET calibration_id = excluded.calibration_id",
-                    (cal_id,),
-                )
-                self._db.execute(
-                    "INSERT INTO audit (time, action, detail) VALUES (?, 'rollback', ?)",
-                    (
-                        time.time(),
-                        json.dumps({"to": cal_id, "from": before and before["id"], "why": why}),
-                    ),
-                )
-                self._db.execute("COMMIT")
-            except sqlite3.Error as exc:
-                self._db.execute("ROLLBACK")
-                raise StoreError(f"cannot change the current calibration: {exc}") from exc
+        with self._transaction("change the current calibration") as db:
+            db.execute(
+                "INSERT INTO current (slot, calibration_id) VALUES (0, ?) "
+                "ON CONFLICT(slot) DO UPDATE SET calibration_id = excluded.calibration_id",
+                (cal_id,),
+            )
+            db.execute(
+                "INSERT INTO audit (time, action, detail) VALUES (?, 'rollback', ?)",
+                (
+                    time.time(),
+                    json.dumps({"to": cal_id, "from": before and before["id"], "why": why}),
+                ),
+            )
         return payload
 
     def audit(self, limit: int = 20) -> list[tuple[float, str, dict[str, Any]]]:

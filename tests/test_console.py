@@ -13,10 +13,10 @@ import serial
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.conftest import running_sim
 from uscal.daemon.config import SIM_PIN
 from uscal.daemon.console_line import MAX_LINE, Cancelled, Line, LineEditor, LineError
 from uscal.daemon.pin import PinFormatError, PinGate, hash_pin, parse_hash, verify_pin
+from uscal.daemon.sim.stack import running_sim
 
 # -- line editing -------------------------------------------------------------------------------
 

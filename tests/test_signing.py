@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from tests.conftest import running_sim
 from uscal.client import SignatureError, fetch, load_public_key, subscribe, verify
 from uscal.daemon.signing import SigningKeyError, load_or_create, sign
+from uscal.daemon.sim.stack import running_sim
 
 
 def _payload() -> dict[str, object]:

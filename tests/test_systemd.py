@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import running_sim
+from uscal.daemon.sim.stack import running_sim
 
 pytest.importorskip("systemd.daemon", reason="systemd-python is a dev dependency")
 

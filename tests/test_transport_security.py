@@ -19,8 +19,8 @@ import pytest
 import zenoh
 from cryptography import x509
 
-from tests.conftest import free_port
 from uscal.daemon.certs import init_certs
+from uscal.daemon.sim.stack import free_port
 
 
 def _open(config: dict[str, Any]) -> Any:

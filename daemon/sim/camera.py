@@ -39,6 +39,7 @@ class SimCamera:
         self.frames_rendered = 0
         self.visible = True  # False: the marker is hidden (covered, out of view)
         self.connected = True  # False: the simulated USB cable is out
+        self.unplug_after: int | None = None  # the cable comes out after this many more frames
 
     def get_status(self) -> dict[str, object]:
         return {"backend": "sim", "frames": self.frames_rendered, "connected": self.connected}
@@ -48,8 +49,18 @@ class SimCamera:
             raise CaptureError("the simulated depth camera is unplugged")
 
     def grab(self, count: int) -> list[DepthColourFrame]:
-        self.check()
-        return [self.render() for _ in range(count)]
+        frames: list[DepthColourFrame] = []
+        for _ in range(count):
+            if self.unplug_after is not None:
+                self.unplug_after -= 1
+                if self.unplug_after < 0:
+                    self.connected, self.unplug_after = False, None
+            if not self.connected:
+                raise CaptureError(
+                    f"the simulated depth camera is unplugged ({len(frames)} of {count} frames)"
+                )
+            frames.append(self.render())
+        return frames
 
     def render(self) -> DepthColourFrame:
         w = self.world

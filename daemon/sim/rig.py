@@ -80,6 +80,15 @@ async def _next_led(rig: SimRig, since: int, timeout: float, ignore: tuple[int, 
     return None
 
 
+async def press(
+    rig: SimRig, button: int, hold_s: float = 0.06, timeout: float = 30.0
+) -> int | None:
+    """Press a button on the simulated board; the LED pattern that answers it (not busy)."""
+    before = len(rig.mcu.hal.led_history)
+    rig.mcu.press(button, hold_s)
+    return await _next_led(rig, before, timeout, (m.LED_BUSY,))
+
+
 async def operate(
     rig: SimRig, points: int, timeout_per_step: float = 30.0, resumed_pairs: int | None = None
 ) -> bool:

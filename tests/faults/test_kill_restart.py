@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import free_port
+from uscal.daemon.sim.stack import free_port
 
 
 def _sim(state: Path, *extra: str) -> list[str]:
