@@ -255,7 +255,8 @@ def bench_soak(out_dir: Path, calibrations: int) -> str:
         f"{result['seconds']:.0f} s; RSS {result['start']['rss_mb']:.1f} -> "
         f"{result['end']['rss_mb']:.1f} MB ({result['rss_growth_mb_after_first']:+.1f} MB after "
         f"the first), fds {result['start']['fds']} -> {result['end']['fds']}, threads "
-        f"{result['start']['threads']} -> {result['end']['threads']}; written to {path}"
+        f"{result['start']['threads']} -> {result['threads_after_first']} after the first -> "
+        f"{result['end']['threads']}; malloc {result['malloc'] or 'defaults'}; written to {path}"
     )
 
 

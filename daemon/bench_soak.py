@@ -59,7 +59,10 @@ async def _soak(calibrations: int, points: int) -> dict[str, Any]:
             - samples[min(1, len(samples) - 1)]["rss_mb"],
             "fd_growth": samples[-1]["fds"] - samples[0]["fds"],
             "thread_growth": samples[-1]["threads"] - samples[0]["threads"],
+            "malloc": stack.daemon.malloc,
+            "threads_after_first": samples[min(1, len(samples) - 1)]["threads"],
             "rss_mb_series": [round(s["rss_mb"], 1) for s in samples],
+            "threads_series": [s["threads"] for s in samples],
         }
 
 

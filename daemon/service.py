@@ -18,6 +18,7 @@ import logging
 import re
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
@@ -33,6 +34,7 @@ from uscal.daemon.capture.frames import CaptureError, DepthColourFrame
 from uscal.daemon.capture.ultrasound import check_feed, crop_average
 from uscal.daemon.config import Config
 from uscal.daemon.geometry import GeometryError, RigGeometry
+from uscal.daemon.memory import tune_malloc
 from uscal.daemon.notify import Notifier
 from uscal.daemon.payload import STATUS_SCHEMA, calibration_payload, event, new_calibration_id
 from uscal.daemon.publish import Publisher
@@ -70,6 +72,9 @@ class UltrasoundSource(Protocol):
 CAPTURE_DEVICES = ("mcu", "camera", "ultrasound")  # a capture needs all of them
 RIG_ID = re.compile(r"[a-z0-9_-]{1,32}")
 MCU_START_S = 3.0  # a rig board not up this long after start is a fault
+# Blocking work (grabs, device checks, the needle model, the solve, the console's PIN hash)
+# runs on this many threads: a capture, a device check and a PIN check at the same time.
+WORKER_THREADS = 3
 
 
 class Rejection(Exception):
@@ -99,6 +104,7 @@ class Daemon:
         publisher: Publisher,
         extent: tuple[float, float, float, float] | None = None,
     ) -> None:
+        self.malloc = tune_malloc()  # before Zenoh, the model and the workers start threads
         self.config = config
         self.geometry = geometry
         self.camera = camera
@@ -130,6 +136,10 @@ class Daemon:
 
     # -- lifecycle ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
+        # A bounded pool: the thread count settles instead of creeping up with each overlap.
+        asyncio.get_running_loop().set_default_executor(
+            ThreadPoolExecutor(WORKER_THREADS, thread_name_prefix="uscal-worker")
+        )
         self.publisher.open()
         if self.last_calibration is not None:
             self.publisher.set_current(self.last_calibration, announce=True)

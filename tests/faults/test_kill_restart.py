@@ -60,12 +60,13 @@ def test_every_acknowledged_pair_survives_kill_9_and_the_session_resumes(tmp_pat
 
 
 @pytest.mark.slow
-def test_bench_faults_round_checks_the_database_and_the_restart(tmp_path: Path) -> None:
+def test_a_handful_of_kills_at_random_moments_lose_nothing(tmp_path: Path) -> None:
     from uscal.daemon.bench import bench_faults
 
-    line = bench_faults(tmp_path, kills=1, seed=3)
+    line = bench_faults(tmp_path, kills=3, seed=3)
     figures = json.loads((tmp_path / "faults.json").read_text())
-    (round_,) = figures["rounds"]
-    assert round_["integrity_ok"] and round_["lost_pairs"] == 0
-    assert round_["restart_published"]
-    assert figures["survived"] == 1 and "1/1 kills survived" in line
+    assert len(figures["rounds"]) == 3
+    for round_ in figures["rounds"]:
+        assert round_["integrity_ok"] and round_["lost_pairs"] == 0, round_
+        assert round_["bad_calibrations"] == 0 and round_["restart_published"], round_
+    assert figures["survived"] == 3 and "3/3 kills survived" in line
