@@ -50,8 +50,6 @@ def bench_solve(out_dir: Path) -> str:
     """Best-of-N wall time (ms) of each model's solve with leave-one-out, auto, bootstrap."""
     results: dict[str, Any] = {
         "unit": "ms (best of repeats)",
-        "machine": platform.machine(),
-        "python": platform.python_version(),
         "sizes": {},
     }
     for n in SIZES:
@@ -74,18 +72,18 @@ def bench_solve(out_dir: Path) -> str:
 
 
 def _write(out_dir: Path, name: str, results: dict[str, Any]) -> Path:
+    """Results as JSON, with the machine and Python they were measured on."""
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / name
-    path.write_text(json.dumps(results, indent=2))
+    where = {"machine": platform.machine(), "python": platform.python_version()}
+    path.write_text(json.dumps(where | results, indent=2))
     return path
 
 
 def bench_fuzz(out_dir: Path, frames: int, seed: int) -> str:
     """Mutated frames through the host decoder: crashes (must be 0) and frames per second."""
     result = fuzz_decoder(frames, seed)
-    results: dict[str, Any] = {"machine": platform.machine(), "python": platform.python_version()}
-    results |= result.to_dict()
-    path = _write(out_dir, "fuzz.json", results)
+    path = _write(out_dir, "fuzz.json", result.to_dict())
     return (
         f"fuzz: {result.frames} mutated frames in {result.seconds:.1f} s "
         f"({result.frames_per_s:,.0f} frames/s), {result.crashes} crashes, "
@@ -122,7 +120,6 @@ def bench_marker(out_dir: Path, positions: int = 200, frames: int = 5, seed: int
     e = np.array(errors)
     lateral, depth = np.hypot(e[:, 0], e[:, 1]), np.abs(e[:, 2])
     results: dict[str, Any] = {
-        "machine": platform.machine(),
         "positions": positions,
         "frames_per_capture": frames,
         "depth_noise_mm_at_350": camera.depth_noise_mm,
@@ -207,7 +204,7 @@ def bench_needle(out_dir: Path, images: int = 300, threads: tuple[int, ...] = (1
     from uscal.models.needle.infer import NeedleModel
 
     sets = _needle_sets(images)
-    results: dict[str, Any] = {"machine": platform.machine(), "sets": {}, "latency_ms": {}}
+    results: dict[str, Any] = {"sets": {}, "latency_ms": {}}
     detectors: dict[str, Any] = {
         "fp32": NeedleModel("fp32", threads[0]),
         "int8": NeedleModel("int8", threads[0]),
@@ -249,7 +246,7 @@ def bench_soak(out_dir: Path, calibrations: int) -> str:
     from uscal.daemon.bench_soak import soak
 
     result = soak(calibrations)
-    path = _write(out_dir, "soak.json", {"machine": platform.machine(), **result})
+    path = _write(out_dir, "soak.json", result)
     return (
         f"soak: {result['published']}/{calibrations} calibrations published in "
         f"{result['seconds']:.0f} s; RSS {result['start']['rss_mb']:.1f} -> "
@@ -265,7 +262,7 @@ def bench_console_fuzz(out_dir: Path, lines: int, seed: int) -> str:
     from uscal.daemon.bench_soak import console_fuzz
 
     result = console_fuzz(lines, seed)
-    path = _write(out_dir, "console_fuzz.json", {"machine": platform.machine(), **result})
+    path = _write(out_dir, "console_fuzz.json", result)
     return (
         f"console fuzz: {lines} inputs in {result['seconds']:.1f} s: {result['crashes']} crashes, "
         f"{result['lines']} lines dispatched, {result['errors']} refused as junk, "
@@ -278,7 +275,7 @@ def bench_faults(out_dir: Path, kills: int, seed: int) -> str:
     from uscal.daemon.bench_faults import faults
 
     r = faults(kills, seed)
-    path = _write(out_dir, "faults.json", {"machine": platform.machine(), **r})
+    path = _write(out_dir, "faults.json", r)
     return (
         f"faults: {r['survived']}/{kills} kills survived; {r['lost_pairs']} of "
         f"{r['acknowledged_pairs']} acknowledged pairs lost, {r['integrity_failures']} integrity "
@@ -293,7 +290,7 @@ def bench_recovery(out_dir: Path) -> str:
     from uscal.daemon.bench_recovery import recovery
 
     results = recovery()
-    path = _write(out_dir, "recovery.json", {"machine": platform.machine(), **results})
+    path = _write(out_dir, "recovery.json", results)
 
     def seconds(value: float | None) -> str:
         return "never" if value is None else f"{value:.2f} s"
