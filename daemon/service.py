@@ -646,6 +646,7 @@ class Daemon:
         self.state = State.SOLVING
         self._busy = True  # captures, verify and rollback wait, whatever state a fault shows
         try:
+            await self._led(m.LED_BUSY)  # the operator sees the solve: busy, then done or error
             await self._solve_and_publish(s)
         finally:
             self._busy = False
@@ -668,7 +669,7 @@ class Daemon:
             self._settle(State.COLLECTING)
             self._refuse(f"cannot solve: {exc}")
             return
-        problems = quality_problems(cal, q)
+        problems = quality_problems(cal, q, [p.id for p in pairs])
         if problems:
             self._settle(State.COLLECTING)
             drop = [pairs[i].id for i in cal.outliers]

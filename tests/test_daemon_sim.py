@@ -6,6 +6,8 @@ import asyncio
 import sqlite3
 from pathlib import Path
 
+import numpy as np
+
 from uscal.daemon.service import State
 from uscal.daemon.sim.rig import operate, press
 from uscal.daemon.sim.stack import running_sim
@@ -97,3 +99,46 @@ def test_soak_of_three_calibrations_reports_resources() -> None:
     assert result["published"] == 3
     assert result["fd_growth"] <= 2  # no descriptor leaked per calibration
     assert len(result["rss_mb_series"]) == 4
+
+
+def test_an_outlier_refuses_the_solve_names_its_pair_and_a_retake_publishes(
+    tmp_path: Path,
+) -> None:
+    """A marker that slipped 3 mm for one capture: the solve is refused, that pair is dropped
+    and named, and the operator's next good capture publishes without it."""
+
+    async def scenario() -> None:
+        refusals: list[dict] = []  # type: ignore[type-arg]
+        captured: list[int] = []
+        async with running_sim(tmp_path, points=8, quality={"bootstrap": 20}) as r:
+            r.daemon.listeners.append(lambda ev: refusals.append(ev) if "retake" in ev else None)
+            r.daemon.listeners.append(
+                lambda ev: captured.append(ev["pair_id"]) if ev["kind"] == "captured" else None
+            )
+            assert await press(r.rig, m.BUTTON_CALIBRATE) == m.LED_OK
+            for needle in range(7):
+                r.rig.world.needle = needle
+                assert await press(r.rig, m.BUTTON_CAPTURE) == m.LED_OK
+            r.rig.world.needle = 7
+            r.rig.camera.marker_offset_mm = np.array([3.0, 0.0, 0.0])
+            before = len(r.rig.mcu.hal.led_history)
+            assert await press(r.rig, m.BUTTON_CAPTURE) == m.LED_OK  # stored, then the solve
+            for _ in range(1000):
+                if m.LED_ERROR in r.rig.mcu.hal.led_history[before:]:
+                    break
+                await asyncio.sleep(0.02)
+            assert m.LED_BUSY in r.rig.mcu.hal.led_history[before + 2 :]  # the solve showed
+            (refusal,) = refusals
+            (bad,) = refusal["retake"]
+            assert bad == captured[7]  # the pair taken with the slipped marker
+            kept = r.store.pairs(r.daemon.session.id)  # type: ignore[union-attr]
+            assert len(kept) == 7 and bad not in {p.id for p in kept}
+            assert f"pairs {bad} are outliers" in refusal["message"]
+            assert r.daemon.state == State.COLLECTING and r.daemon.last_calibration is None
+            r.rig.camera.marker_offset_mm = np.zeros(3)
+            assert await operate(r.rig, 8, resumed_pairs=7)  # the operator goes on capturing
+            published = r.daemon.last_calibration
+            assert published is not None and bad not in published["pair_ids"]
+            assert len(published["pair_ids"]) == 8
+
+    asyncio.run(scenario())

@@ -40,6 +40,7 @@ class SimCamera:
         self.visible = True  # False: the marker is hidden (covered, out of view)
         self.connected = True  # False: the simulated USB cable is out
         self.unplug_after: int | None = None  # the cable comes out after this many more frames
+        self.marker_offset_mm = np.zeros(3)  # the marker slipped along the needle by this much
 
     def get_status(self) -> dict[str, object]:
         return {"backend": "sim", "frames": self.frames_rendered, "connected": self.connected}
@@ -66,7 +67,7 @@ class SimCamera:
         w = self.world
         K = w.intrinsics
         rng = self.rng
-        tip = w.tip_camera()
+        tip = w.tip_camera() + self.marker_offset_mm
         if self.sink is not None and self.sink.wet:
             tip = tip + REFRACTION_SHIFT_MM
         colour = np.empty((K.height, K.width, 3))

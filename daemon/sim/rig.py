@@ -95,8 +95,9 @@ async def operate(
     """Run one calibration as an operator: CALIBRATE, then CAPTURE until it is published.
 
     The operator knows only what the LED says: ok (pair stored), error (rejected: move on
-    to the next needle position), done (published). Once `points` pairs are in, each new
-    pair may end in a solve, so the operator watches for its outcome. True when published.
+    to the next needle position), busy (capturing or solving), done (published). Once
+    `points` pairs are in, a busy right after an ok is a solve, so the operator watches for
+    its outcome. True when published.
     With `resumed_pairs` (a session the daemon resumed after a restart, as the console
     shows it) the operator skips CALIBRATE and goes on capturing.
     """
@@ -118,7 +119,12 @@ async def operate(
             continue
         stored += 1
         if stored >= points:
-            solved = await _next_led(rig, before, timeout_per_step, (m.LED_BUSY, m.LED_OK))
+            # A solve shows as busy right after the ok; none (a refused solve dropped
+            # outliers, so the daemon has fewer pairs than it needs): go on capturing.
+            ok_at = rig.mcu.hal.led_history.index(m.LED_OK, before)
+            if await _next_led(rig, ok_at + 1, 1.0, ()) != m.LED_BUSY:
+                continue
+            solved = await _next_led(rig, ok_at + 1, timeout_per_step, (m.LED_BUSY,))
             if solved == m.LED_DONE:
                 return True
     return False
