@@ -6,7 +6,9 @@ and the mmap threshold rises to the largest block freed, so later big arrays com
 those arenas and stay resident. Measured over 80 simulated calibrations on the 2-core dev
 machine: 216 MB RSS with the defaults, 125 MB with two arenas and a 256 KiB threshold. At
 256 KiB the marker and US steps got 4-8 ms slower (page faults on every big array); at 1 MiB
-they ran as fast as with the defaults. `uscal bench soak` records what was applied.
+they ran as fast as with the defaults, so 1 MiB it is: 200 back-to-back calibrations then
+grew RSS by 3.3 MB after the first (about 9 kB each, of which SQLite's page cache, capped at
+2 MB, is roughly a third). `uscal bench soak` records what was applied.
 Elsewhere (musl, macOS) nothing is changed.
 """
 
