@@ -216,8 +216,9 @@ async def router_restart(state: Path, outage_s: float = 4.0) -> dict[str, Any]:
             router.kill()
             router.wait()
             await asyncio.sleep(outage_s)
+            restarted = time.monotonic()
             router = _router(endpoint)
-            back = time.monotonic()
+            back = time.monotonic()  # the router says it is up
             got = None
             while got is None and time.monotonic() - back < 10.0:
                 got = await asyncio.to_thread(fetch_current, endpoint, rig_id, key)
@@ -232,7 +233,8 @@ async def router_restart(state: Path, outage_s: float = 4.0) -> dict[str, Any]:
         "published": published,
         "fetched_before": before is not None,
         "outage_s": outage_s,
-        "recovery_s": recovery,
+        "router_start_s": back - restarted,
+        "recovery_s": recovery,  # from the router being up to a robot's verified fetch
         "same_calibration": got is not None and current is not None and got["id"] == current["id"],
     }
     out["survived"] = bool(published and out["fetched_before"] and out["same_calibration"])
