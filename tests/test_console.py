@@ -220,9 +220,18 @@ def test_wrong_pins_lock_the_console_and_the_pin_is_never_echoed(tmp_path: Path)
                 term.type("log 50\r")
                 text = await term.expect(r"locked for 60 s after wrong PINs")
                 assert "9876" not in text and SIM_PIN not in text
+                term.type("status\r")
+                text += await term.expect(r"signing +key [^\r]*")
             finally:
                 term.close()
             assert r.daemon.session is None
+            # No secret in what the console, the status topic or the log shows.
+            key_pem = r.config.store.signing_key_path.read_text()
+            secret_key = "".join(key_pem.splitlines()[1:-1])
+            salt, digest = r.config.console.pin_hash.split("$")[-2:]
+            shown = text + json.dumps(r.daemon.get_status())
+            for secret in (SIM_PIN, "9876", salt, digest, secret_key):
+                assert secret not in shown
 
     asyncio.run(scenario())
 
