@@ -70,3 +70,36 @@ def test_a_handful_of_kills_at_random_moments_lose_nothing(tmp_path: Path) -> No
         assert round_["integrity_ok"] and round_["lost_pairs"] == 0, round_
         assert round_["bad_calibrations"] == 0 and round_["restart_published"], round_
     assert figures["survived"] == 3 and "3/3 kills survived" in line
+
+
+@pytest.mark.slow
+def test_a_kill_during_the_solve_leaves_no_half_done_calibration(tmp_path: Path) -> None:
+    from uscal.daemon.bench_faults import check_state
+
+    proc = subprocess.Popen(
+        _sim(tmp_path), stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True
+    )
+    assert proc.stderr is not None
+    deadline = time.monotonic() + 90
+    acknowledged = 0
+    while acknowledged < 8 and time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        acknowledged += bool(re.search(r"captured: pair \d+/8 stored", line))
+    proc.send_signal(signal.SIGKILL)  # the 8th pair is in: the solve has just started
+    proc.wait(timeout=10)
+    assert acknowledged == 8, "the sim did not get to its 8th pair"
+    state = check_state(tmp_path, acknowledged)
+    assert state == {
+        "integrity_ok": True, "lost_pairs": 0, "bad_calibrations": 0, "half_done": 0
+    }  # fmt: skip
+    with sqlite3.connect(tmp_path / "uscal.db") as db:
+        stored = db.execute("SELECT COUNT(*) FROM calibrations").fetchone()[0]
+        still_open = db.execute("SELECT COUNT(*) FROM sessions WHERE ended IS NULL").fetchone()[0]
+    assert (stored, still_open) in ((0, 1), (1, 0))  # not solved yet, or wholly published
+
+    again = subprocess.run(_sim(tmp_path, "--json"), capture_output=True, text=True, timeout=180)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert ("resumed session 1 with 8/8 pairs" in again.stderr) == (stored == 0)
+    assert check_state(tmp_path, acknowledged)["half_done"] == 0
