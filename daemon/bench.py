@@ -279,7 +279,8 @@ def bench_faults(out_dir: Path, kills: int, seed: int) -> str:
     return (
         f"faults: {r['survived']}/{kills} kills survived; {r['lost_pairs']} of "
         f"{r['acknowledged_pairs']} acknowledged pairs lost, {r['integrity_failures']} integrity "
-        f"failures, {r['bad_calibrations']} bad calibrations; {r['restarts_published']} restarts "
+        f"failures, {r['bad_calibrations']} bad and {r['half_done']} half-done calibrations; "
+        f"{r['restarts_published']} restarts "
         f"published ({r['resumed_sessions']} resumed a session), median restart-to-publish "
         f"{r['restart_s_median']:.1f} s; written to {path}"
     )
