@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import platform
 import sqlite3
 from pathlib import Path
 
 import numpy as np
 
-from uscal.daemon.service import State
+from uscal.daemon.service import WORKER_THREADS, State
 from uscal.daemon.sim.rig import operate, press
 from uscal.daemon.sim.stack import running_sim
 from uscal.firmware_bridge.firmware import messages as m
@@ -99,6 +100,9 @@ def test_soak_of_three_calibrations_reports_resources() -> None:
     assert result["published"] == 3
     assert result["fd_growth"] <= 2  # no descriptor leaked per calibration
     assert len(result["rss_mb_series"]) == 4
+    assert max(result["threads_series"]) <= result["start"]["threads"] + WORKER_THREADS
+    if platform.libc_ver()[0] == "glibc":  # the daemon tuned malloc (see daemon/memory.py)
+        assert result["malloc"] == {"M_MMAP_THRESHOLD": 1 << 20, "M_ARENA_MAX": 2}
 
 
 def test_an_outlier_refuses_the_solve_names_its_pair_and_a_retake_publishes(
