@@ -40,7 +40,7 @@ class SimCamera:
         self.visible = True  # False: the marker is hidden (covered, out of view)
         self.connected = True  # False: the simulated USB cable is out
         self.unplug_after: int | None = None  # the cable comes out after this many more frames
-        self.marker_offset_mm = np.zeros(3)  # the marker slipped along the needle by this much
+        self.marker_offset_mm = np.zeros(3)  # the marker sits this far off the tip (it slipped)
 
     def get_status(self) -> dict[str, object]:
         return {"backend": "sim", "frames": self.frames_rendered, "connected": self.connected}
