@@ -19,8 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from uscal.daemon.config import Config, sim_config
-from uscal.daemon.sim.stack import build_sim_stack, free_port, running_sim
+from uscal.daemon.sim.stack import build_sim_stack, loopback_sim_config, running_sim
 
 
 def _resources() -> dict[str, float]:
@@ -97,10 +96,9 @@ async def _console_fuzz(lines: int, seed: int) -> dict[str, Any]:
     rng = random.Random(seed)
     with tempfile.TemporaryDirectory(prefix="uscal-fuzz-") as tmp:
         # A low lockout so the fuzzer also exercises locked and unlocked paths.
-        config = sim_config(Config(), Path(tmp)).replace(
-            "zenoh", listen=[f"tcp/127.0.0.1:{free_port()}"]
+        config = loopback_sim_config(Path(tmp)).replace(
+            "console", lockout_s=1.0, max_lines_per_s=10_000
         )
-        config = config.replace("console", lockout_s=1.0, max_lines_per_s=10_000)
         stack = build_sim_stack(config, Path(tmp), 6)
         console = stack.console  # not started: lines go straight to its editor and dispatcher
         crashes, first, counts = 0, "", {"lines": 0, "errors": 0, "cancelled": 0}

@@ -61,6 +61,11 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def loopback_sim_config(state_dir: Path) -> Config:
+    """The simulation's config, its state in `state_dir`, Zenoh on a free loopback port."""
+    return sim_config(Config(), state_dir).replace("zenoh", listen=[f"tcp/127.0.0.1:{free_port()}"])
+
+
 @contextlib.asynccontextmanager
 async def running_sim(
     state_dir: Path, points: int = 6, **section_changes: dict[str, Any]
@@ -69,9 +74,7 @@ async def running_sim(
 
     `section_changes` are config changes by section, e.g. `session={"drain_timeout_s": 1}`.
     """
-    config = sim_config(Config(), state_dir).replace(
-        "zenoh", listen=[f"tcp/127.0.0.1:{free_port()}"]
-    )
+    config = loopback_sim_config(state_dir)
     config = config.replace("session", points=points, min_points=min(points, 6))
     for section, changes in section_changes.items():
         config = config.replace(section, **changes)

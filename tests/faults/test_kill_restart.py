@@ -22,31 +22,36 @@ def _sim(state: Path, *extra: str) -> list[str]:
     return [*cli, "--listen", f"tcp/127.0.0.1:{port}", "--state-dir", str(state), *extra]
 
 
-@pytest.mark.slow
-def test_every_acknowledged_pair_survives_kill_9_and_the_session_resumes(tmp_path: Path) -> None:
+def _kill_after_pairs(state: Path, pairs: int) -> int:
+    """Start the sim on `state`, SIGKILL it once it has acknowledged `pairs` pairs (no
+    clean-up of any kind); returns how many it had acknowledged by then."""
     proc = subprocess.Popen(
-        _sim(tmp_path), stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True
+        _sim(state), stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True
     )
-    acknowledged: list[str] = []
     assert proc.stderr is not None
     deadline = time.monotonic() + 90
-    while len(acknowledged) < 3 and time.monotonic() < deadline:
+    acknowledged = 0
+    while acknowledged < pairs and time.monotonic() < deadline:
         line = proc.stderr.readline()
         if not line:
             break
-        match = re.search(r"captured: pair (\d+)/8 stored", line)
-        if match:
-            acknowledged.append(match.group(1))
-    proc.send_signal(signal.SIGKILL)  # no clean-up of any kind
+        acknowledged += bool(re.search(r"captured: pair \d+/8 stored", line))
+    proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=10)
-    assert len(acknowledged) == 3, "the sim did not get to 3 pairs"
+    return acknowledged
+
+
+@pytest.mark.slow
+def test_every_acknowledged_pair_survives_kill_9_and_the_session_resumes(tmp_path: Path) -> None:
+    acknowledged = _kill_after_pairs(tmp_path, 3)
+    assert acknowledged == 3, "the sim did not get to 3 pairs"
 
     with sqlite3.connect(tmp_path / "uscal.db") as db:
         assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
         kept = db.execute("SELECT COUNT(*) FROM pairs WHERE discarded = 0").fetchone()[0]
         open_sessions = db.execute("SELECT COUNT(*) FROM sessions WHERE ended IS NULL").fetchone()
         assert db.execute("SELECT COUNT(*) FROM calibrations").fetchone()[0] == 0
-    assert kept >= len(acknowledged)  # a pair is committed before it is acknowledged
+    assert kept >= acknowledged  # a pair is committed before it is acknowledged
     assert open_sessions[0] == 1
 
     again = subprocess.run(_sim(tmp_path, "--json"), capture_output=True, text=True, timeout=180)
@@ -76,19 +81,7 @@ def test_a_handful_of_kills_at_random_moments_lose_nothing(tmp_path: Path) -> No
 def test_a_kill_during_the_solve_leaves_no_half_done_calibration(tmp_path: Path) -> None:
     from uscal.daemon.bench_faults import check_state
 
-    proc = subprocess.Popen(
-        _sim(tmp_path), stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True
-    )
-    assert proc.stderr is not None
-    deadline = time.monotonic() + 90
-    acknowledged = 0
-    while acknowledged < 8 and time.monotonic() < deadline:
-        line = proc.stderr.readline()
-        if not line:
-            break
-        acknowledged += bool(re.search(r"captured: pair \d+/8 stored", line))
-    proc.send_signal(signal.SIGKILL)  # the 8th pair is in: the solve has just started
-    proc.wait(timeout=10)
+    acknowledged = _kill_after_pairs(tmp_path, 8)  # the 8th pair is in: the solve starts
     assert acknowledged == 8, "the sim did not get to its 8th pair"
     state = check_state(tmp_path, acknowledged)
     assert state == {
